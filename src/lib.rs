@@ -1,0 +1,1 @@
+//! railquake: a wayside earthquake alarm daemon for high-speed railways.

@@ -1,0 +1,2 @@
+//! The `railquake` command line.
+fn main() {}
