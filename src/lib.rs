@@ -1,1 +1,2 @@
 //! railquake: a wayside earthquake alarm daemon for high-speed railways.
+pub mod types;
