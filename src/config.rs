@@ -1,0 +1,1048 @@
+//! The configuration: raw TOML (serde, `deny_unknown_fields`) turned into a validated, typed [`Config`]
+//! by one function, [`Config::from_toml`]. Every error names the file, the line and the key.
+//!
+//! Two stages, as in ripgrep's low-level/high-level arguments: [`raw`] mirrors the file exactly, and
+//! [`Config`] holds only values that passed validation, with units in the field names.
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+use sha2::{Digest, Sha256};
+
+use crate::eat::{EatError, EatTable};
+
+/// The embedded default configuration (`config/railquake.toml`).
+pub const DEFAULT_CONFIG_TOML: &str = include_str!("../config/railquake.toml");
+
+/// The name shown for the embedded default in error messages.
+pub const DEFAULT_CONFIG_NAME: &str = "<embedded config/railquake.toml>";
+
+/// Standard gravity, Gal per g.
+pub const GAL_PER_G: f64 = 980.665;
+
+/// A configuration error: where it is and what was expected.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read config {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The TOML is malformed or does not match the schema (unknown key, wrong type, missing key).
+    #[error("{file}:{line}:{column}: {message}{hint}")]
+    Parse {
+        /// The file name (or the embedded default's name).
+        file: String,
+        /// Line, 1-based.
+        line: usize,
+        /// Column, 1-based.
+        column: usize,
+        /// The parser's message.
+        message: String,
+        /// A suggestion, e.g. for a key given in the wrong unit.
+        hint: String,
+    },
+    /// A value parsed but is not acceptable.
+    #[error("{file}:{line}:{column}: `{key}` {message}")]
+    Invalid {
+        /// The file name.
+        file: String,
+        /// Line, 1-based (of the key, or of its table when the key is missing).
+        line: usize,
+        /// Column, 1-based.
+        column: usize,
+        /// Dotted key path, e.g. `sensor[2].rate_hz`.
+        key: String,
+        /// What is wrong and what is expected.
+        message: String,
+    },
+}
+
+/// The raw, file-shaped configuration. Field names are the TOML keys.
+pub mod raw {
+    use serde::Deserialize;
+
+    /// The whole file.
+    #[derive(Debug, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    pub struct File {
+        pub site: Site,
+        pub eat: Eat,
+        pub alarm: Alarm,
+        pub vote: Vote,
+        #[serde(default)]
+        pub sensor: Vec<Sensor>,
+        pub health: Health,
+        pub record: Record,
+        pub iceoryx2: Iceoryx2,
+        pub status: StatusCfg,
+    }
+
+    #[derive(Debug, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    pub struct Site {
+        pub name: String,
+        pub line_max_speed_kmh: f64,
+        pub absurd_speed_kmh: f64,
+    }
+
+    #[derive(Debug, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    pub struct Eat {
+        pub source: String,
+        #[serde(default)]
+        pub table: Vec<EatPoint>,
+    }
+
+    #[derive(Debug, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    pub struct EatPoint {
+        pub speed_kmh: f64,
+        pub eat_gal: f64,
+    }
+
+    #[derive(Debug, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    pub struct Alarm {
+        pub metric: String,
+        pub highpass_hz: f64,
+        pub lowpass_hz: Option<f64>,
+        pub hysteresis_fraction: f64,
+        pub release_after_s: f64,
+        pub auto_reset: bool,
+        pub train_stale_after_s: f64,
+        pub coincidence_window_s: f64,
+        pub on_all_sensors_failed: String,
+        pub max_trains: u32,
+        #[serde(default)]
+        pub level: Vec<Level>,
+    }
+
+    #[derive(Debug, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    pub struct Level {
+        pub name: String,
+        pub fraction_of_eat: Option<f64>,
+        pub gal: Option<f64>,
+    }
+
+    #[derive(Debug, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    pub struct Vote {
+        pub k: i64,
+    }
+
+    #[derive(Debug, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    pub struct Sensor {
+        pub id: i64,
+        pub name: String,
+        pub rate_hz: f64,
+    }
+
+    #[derive(Debug, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    pub struct Health {
+        pub stale_after_periods: i64,
+        pub flatline_s: f64,
+        pub max_abs_gal: f64,
+        pub faulty_after_rejects: i64,
+        pub recover_after_good_samples: i64,
+        pub max_time_jump_s: f64,
+    }
+
+    #[derive(Debug, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    pub struct Record {
+        pub dir: String,
+        pub trigger_gal: f64,
+        pub pre_s: f64,
+        pub post_s: f64,
+    }
+
+    #[derive(Debug, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    pub struct Iceoryx2 {
+        pub service_prefix: String,
+        pub poll_interval_ms: f64,
+        pub subscriber_buffer: i64,
+        pub max_publishers: i64,
+    }
+
+    #[derive(Debug, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    pub struct StatusCfg {
+        pub heartbeat_interval_ms: f64,
+    }
+}
+
+/// Which quantity of the filtered acceleration is compared with the threshold.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Metric {
+    /// `sqrt(ax² + ay²)`, the default.
+    Horizontal,
+    /// `|ay|`.
+    Lateral,
+    /// `max(|ax|, |ay|, |az|)`.
+    MaxAxis,
+    /// `sqrt(ax² + ay² + az²)`.
+    #[serde(rename = "3d")]
+    ThreeD,
+}
+
+/// What happens when no healthy sensor is left.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AllFailedPolicy {
+    /// Latch a fail-safe section alarm.
+    Alarm,
+    /// Only publish `mode = failed`.
+    StatusOnly,
+}
+
+/// How an extra alarm level's threshold is derived.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LevelThreshold {
+    /// A fraction of EAT(V).
+    FractionOfEat(f64),
+    /// A fixed value, Gal.
+    Gal(f64),
+}
+
+/// An extra alarm level (level numbers start at 1; level 0 is the brake alarm at EAT(V)).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LevelConfig {
+    /// Human name.
+    pub name: String,
+    /// Threshold rule.
+    pub threshold: LevelThreshold,
+}
+
+/// One seismometer.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SensorConfig {
+    /// Identifier on the wire.
+    pub id: u32,
+    /// Human name (location).
+    pub name: String,
+    /// Nominal sample rate, Hz.
+    pub rate_hz: f64,
+}
+
+/// The alarm engine's settings.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AlarmConfig {
+    /// Compared metric.
+    pub metric: Metric,
+    /// High-pass corner, Hz.
+    pub highpass_hz: f64,
+    /// Low-pass corner, Hz, if enabled.
+    pub lowpass_hz: Option<f64>,
+    /// Quiet means below this fraction of the threshold.
+    pub hysteresis_fraction: f64,
+    /// Quiet time before release, s.
+    pub release_after_s: f64,
+    /// Release without operator reset.
+    pub auto_reset: bool,
+    /// Train report age after which the line maximum speed applies, s.
+    pub train_stale_after_s: f64,
+    /// Coincidence window for the vote, s.
+    pub coincidence_window_s: f64,
+    /// Behaviour when no sensor is healthy.
+    pub on_all_sensors_failed: AllFailedPolicy,
+    /// Trains tracked at once.
+    pub max_trains: u32,
+    /// Extra levels, numbered from 1.
+    pub levels: Vec<LevelConfig>,
+}
+
+/// Sensor health rules.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct HealthConfig {
+    /// Missing periods before a sensor is stale.
+    pub stale_after_periods: u32,
+    /// Flat-line duration, s.
+    pub flatline_s: f64,
+    /// Absurd magnitude on any axis, Gal.
+    pub max_abs_gal: f64,
+    /// Rejections before faulty.
+    pub faulty_after_rejects: u32,
+    /// Good samples before a sensor votes again.
+    pub recover_after_good_samples: u32,
+    /// Forward timestamp jump flagged as a clock jump, s.
+    pub max_time_jump_s: f64,
+}
+
+/// Episode recording rules.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RecordConfig {
+    /// Directory of MCAP files.
+    pub dir: PathBuf,
+    /// Episode trigger, Gal.
+    pub trigger_gal: f64,
+    /// Pre-trigger buffer, s.
+    pub pre_s: f64,
+    /// Post-quiet time, s.
+    pub post_s: f64,
+}
+
+/// iceoryx2 transport settings.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Iceoryx2Config {
+    /// Service name prefix.
+    pub service_prefix: String,
+    /// Poll interval of the hot path, ms.
+    pub poll_interval_ms: f64,
+    /// Subscriber buffer, samples.
+    pub subscriber_buffer: usize,
+    /// Publishers per service.
+    pub max_publishers: usize,
+}
+
+/// The validated configuration.
+#[derive(Debug, Clone, Serialize)]
+pub struct Config {
+    /// Where it came from.
+    pub source_name: String,
+    /// The full text it was parsed from (recorded in MCAP metadata).
+    #[serde(skip)]
+    pub text: String,
+    /// Content hash of `text` (first 8 bytes of SHA-256, big-endian).
+    pub config_hash: u64,
+    /// Section name.
+    pub site_name: String,
+    /// Line maximum speed, km/h.
+    pub line_max_speed_kmh: f64,
+    /// Absurd speed, km/h.
+    pub absurd_speed_kmh: f64,
+    /// The EAT(V) table in use.
+    pub eat: EatTable,
+    /// Alarm engine settings.
+    pub alarm: AlarmConfig,
+    /// Votes required (k of k-out-of-n; n is the number of sensors).
+    pub vote_k: u32,
+    /// Sensors, in file order.
+    pub sensors: Vec<SensorConfig>,
+    /// Health rules.
+    pub health: HealthConfig,
+    /// Recording rules.
+    pub record: RecordConfig,
+    /// iceoryx2 settings.
+    pub iceoryx2: Iceoryx2Config,
+    /// Heartbeat period, ms.
+    pub heartbeat_interval_ms: f64,
+}
+
+impl Config {
+    /// The embedded default configuration.
+    pub fn embedded_default() -> Result<Config, ConfigError> {
+        Config::from_toml(DEFAULT_CONFIG_TOML, DEFAULT_CONFIG_NAME)
+    }
+
+    /// Reads and validates a configuration file.
+    pub fn from_file(path: &Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        Config::from_toml(&text, &path.display().to_string())
+    }
+
+    /// Parses and validates TOML text; `file` names it in errors.
+    pub fn from_toml(text: &str, file: &str) -> Result<Config, ConfigError> {
+        let raw: raw::File = toml::from_str(text).map_err(|e| parse_error(text, file, &e))?;
+        let v = Validator { text, file };
+        v.validate(raw)
+    }
+
+    /// Number of configured sensors (n of k-out-of-n).
+    pub fn vote_n(&self) -> u32 {
+        u32::try_from(self.sensors.len()).unwrap_or(u32::MAX)
+    }
+
+    /// The configuration as JSON for `check-config --json` (stable keys).
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "config_file": self.source_name,
+            "config_hash": format!("{:016x}", self.config_hash),
+            "site": self.site_name,
+            "line_max_speed_kmh": self.line_max_speed_kmh,
+            "absurd_speed_kmh": self.absurd_speed_kmh,
+            "eat": self.eat.to_json(),
+            "sensors": self.sensors,
+            "vote": {"k": self.vote_k, "n": self.vote_n()},
+            "alarm": self.alarm,
+            "health": self.health,
+            "record": self.record,
+            "iceoryx2": self.iceoryx2,
+            "heartbeat_interval_ms": self.heartbeat_interval_ms,
+        })
+    }
+}
+
+impl fmt::Display for Config {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(f, "config        {} (hash {:016x})", self.source_name, self.config_hash)?;
+        writeln!(f, "site          {}", self.site_name)?;
+        writeln!(
+            f,
+            "line maximum  {} km/h (absurd above {} km/h)",
+            self.line_max_speed_kmh, self.absurd_speed_kmh
+        )?;
+        writeln!(
+            f,
+            "vote          {}oo{} within {} s",
+            self.vote_k,
+            self.vote_n(),
+            self.alarm.coincidence_window_s
+        )?;
+        for s in &self.sensors {
+            writeln!(f, "sensor {:>4}   {} at {} Hz", s.id, s.name, s.rate_hz)?;
+        }
+        let lp = match self.alarm.lowpass_hz {
+            Some(hz) => format!("low-pass {hz} Hz"),
+            None => "no low-pass".to_owned(),
+        };
+        writeln!(
+            f,
+            "metric        {:?}, high-pass {} Hz, {lp}",
+            self.alarm.metric, self.alarm.highpass_hz
+        )?;
+        writeln!(
+            f,
+            "latch         release after {} s quiet below {} x threshold, {}",
+            self.alarm.release_after_s,
+            self.alarm.hysteresis_fraction,
+            if self.alarm.auto_reset { "automatic reset" } else { "operator reset" }
+        )?;
+        for (i, l) in self.alarm.levels.iter().enumerate() {
+            let rule = match l.threshold {
+                LevelThreshold::FractionOfEat(x) => format!("{x} x EAT(V)"),
+                LevelThreshold::Gal(g) => format!("{g} Gal"),
+            };
+            writeln!(f, "level {}       {}: {rule}", i + 1, l.name)?;
+        }
+        writeln!(
+            f,
+            "record        {} (trigger {} Gal, pre {} s, post {} s)",
+            self.record.dir.display(),
+            self.record.trigger_gal,
+            self.record.pre_s,
+            self.record.post_s
+        )?;
+        writeln!(f, "iceoryx2      prefix {:?}", self.iceoryx2.service_prefix)?;
+        write!(f, "{}", self.eat)
+    }
+}
+
+/// Turns a TOML/serde error into a [`ConfigError::Parse`] with file:line:column and a unit hint.
+fn parse_error(text: &str, file: &str, e: &toml::de::Error) -> ConfigError {
+    let (line, column) = e.span().map(|s| line_col(text, s.start)).unwrap_or((1, 1));
+    let message = e.message().to_owned();
+    ConfigError::Parse {
+        file: file.to_owned(),
+        line,
+        column,
+        hint: unit_hint(&message),
+        message,
+    }
+}
+
+/// Unit suffixes we use; a key that differs from an expected one only by its suffix gets a hint.
+const UNIT_SUFFIXES: &[(&str, &str)] = &[
+    ("_kmh", "km/h"),
+    ("_gal", "Gal"),
+    ("_g", "g"),
+    ("_s", "seconds"),
+    ("_ms", "milliseconds"),
+    ("_hz", "Hz"),
+    ("_mps", "m/s"),
+    ("_ms2", "m/s²"),
+];
+
+/// For "unknown field `release_after_ms`, expected one of `..`, `release_after_s`": suggests the key
+/// in the expected unit.
+fn unit_hint(message: &str) -> String {
+    let Some(rest) = message.strip_prefix("unknown field `") else {
+        return String::new();
+    };
+    let Some((unknown, expected)) = rest.split_once('`') else {
+        return String::new();
+    };
+    let stem = |k: &str| -> Option<String> {
+        UNIT_SUFFIXES
+            .iter()
+            .filter(|(suf, _)| k.ends_with(suf))
+            .max_by_key(|(suf, _)| suf.len())
+            .map(|(suf, _)| k[..k.len() - suf.len()].to_owned())
+    };
+    let Some(unknown_stem) = stem(unknown) else {
+        return String::new();
+    };
+    for candidate in expected.split('`').skip(1).step_by(2) {
+        if stem(candidate).as_deref() == Some(unknown_stem.as_str()) {
+            let unit = UNIT_SUFFIXES
+                .iter()
+                .filter(|(suf, _)| candidate.ends_with(suf))
+                .max_by_key(|(suf, _)| suf.len())
+                .map(|(_, u)| *u)
+                .unwrap_or("");
+            return format!(" (wrong unit? this key is `{candidate}`, in {unit})");
+        }
+    }
+    String::new()
+}
+
+/// 1-based line and column of a byte offset.
+fn line_col(text: &str, offset: usize) -> (usize, usize) {
+    let offset = offset.min(text.len());
+    let before = &text[..offset];
+    let line = before.matches('\n').count() + 1;
+    let column = before.rfind('\n').map_or(offset, |nl| offset - nl - 1) + 1;
+    (line, column)
+}
+
+/// One step of a key path.
+#[derive(Debug, Clone, Copy)]
+enum Seg<'a> {
+    Key(&'a str),
+    Index(usize),
+}
+
+/// Validates a parsed file, locating keys in the source text for error messages.
+struct Validator<'a> {
+    text: &'a str,
+    file: &'a str,
+}
+
+impl Validator<'_> {
+    /// Byte offset of a key path in the document (the deepest part found).
+    fn locate(&self, path: &[Seg<'_>]) -> usize {
+        use toml::de::{DeTable, DeValue};
+        let Ok(doc) = DeTable::parse(self.text) else {
+            return 0;
+        };
+        let mut best = 0usize;
+        let mut table: &DeTable<'_> = doc.get_ref();
+        let mut array: Option<&toml::de::DeArray<'_>> = None;
+        for seg in path {
+            let next = match (*seg, array) {
+                (Seg::Index(i), Some(a)) => a.get(i),
+                (Seg::Key(k), None) => {
+                    let found = table.iter().find(|(key, _)| key.get_ref().as_ref() == k);
+                    if let Some((key, _)) = found {
+                        best = key.span().start;
+                    }
+                    found.map(|(_, v)| v)
+                }
+                _ => None,
+            };
+            let Some(value) = next else {
+                break;
+            };
+            if matches!(seg, Seg::Index(_)) {
+                best = value.span().start;
+            }
+            match value.get_ref() {
+                DeValue::Table(t) => {
+                    table = t;
+                    array = None;
+                }
+                DeValue::Array(a) => array = Some(a),
+                _ => break,
+            }
+        }
+        best
+    }
+
+    fn err(&self, path: &[Seg<'_>], message: impl Into<String>) -> ConfigError {
+        let (line, column) = line_col(self.text, self.locate(path));
+        let mut key = String::new();
+        for seg in path {
+            match seg {
+                Seg::Key(k) => {
+                    if !key.is_empty() {
+                        key.push('.');
+                    }
+                    key.push_str(k);
+                }
+                Seg::Index(i) => key.push_str(&format!("[{}]", i + 1)),
+            }
+        }
+        ConfigError::Invalid {
+            file: self.file.to_owned(),
+            line,
+            column,
+            key,
+            message: message.into(),
+        }
+    }
+
+    /// A finite number within `[lo, hi]` (`lo_open` excludes `lo`).
+    fn range(
+        &self,
+        path: &[Seg<'_>],
+        value: f64,
+        lo: f64,
+        lo_open: bool,
+        hi: f64,
+        unit: &str,
+    ) -> Result<f64, ConfigError> {
+        let below = if lo_open { value <= lo } else { value < lo };
+        if !value.is_finite() || below || value > hi {
+            let lo_txt = if lo_open { format!("> {lo}") } else { format!(">= {lo}") };
+            return Err(self.err(
+                path,
+                format!("is {value}; expected a number {lo_txt} and <= {hi} {unit}"),
+            ));
+        }
+        Ok(value)
+    }
+
+    fn count(&self, path: &[Seg<'_>], value: i64, lo: i64, hi: i64) -> Result<u32, ConfigError> {
+        if value < lo || value > hi {
+            return Err(self.err(path, format!("is {value}; expected an integer in {lo}..={hi}")));
+        }
+        u32::try_from(value).map_err(|_| self.err(path, format!("is {value}; out of range")))
+    }
+
+    fn validate(&self, raw: raw::File) -> Result<Config, ConfigError> {
+        use Seg::{Index, Key};
+        let site = &raw.site;
+        let line_max_speed_kmh = self.range(
+            &[Key("site"), Key("line_max_speed_kmh")],
+            site.line_max_speed_kmh,
+            0.0,
+            true,
+            600.0,
+            "km/h",
+        )?;
+        let absurd_speed_kmh = self.range(
+            &[Key("site"), Key("absurd_speed_kmh")],
+            site.absurd_speed_kmh,
+            line_max_speed_kmh,
+            false,
+            2000.0,
+            "km/h (at least the line maximum)",
+        )?;
+
+        let eat = self.eat(&raw.eat)?;
+
+        let a = &raw.alarm;
+        let metric = match a.metric.as_str() {
+            "horizontal" => Metric::Horizontal,
+            "lateral" => Metric::Lateral,
+            "max_axis" => Metric::MaxAxis,
+            "3d" => Metric::ThreeD,
+            other => {
+                return Err(self.err(
+                    &[Key("alarm"), Key("metric")],
+                    format!(
+                        "is {other:?}; expected one of \"horizontal\", \"lateral\", \"max_axis\", \"3d\""
+                    ),
+                ));
+            }
+        };
+        let highpass_hz =
+            self.range(&[Key("alarm"), Key("highpass_hz")], a.highpass_hz, 0.0, true, 5.0, "Hz")?;
+        let lowpass_hz = match a.lowpass_hz {
+            Some(hz) => Some(self.range(
+                &[Key("alarm"), Key("lowpass_hz")],
+                hz,
+                highpass_hz,
+                true,
+                1000.0,
+                "Hz (above the high-pass)",
+            )?),
+            None => None,
+        };
+        let on_all_sensors_failed = match a.on_all_sensors_failed.as_str() {
+            "alarm" => AllFailedPolicy::Alarm,
+            "status_only" => AllFailedPolicy::StatusOnly,
+            other => {
+                return Err(self.err(
+                    &[Key("alarm"), Key("on_all_sensors_failed")],
+                    format!("is {other:?}; expected \"alarm\" or \"status_only\""),
+                ));
+            }
+        };
+        let mut levels = Vec::new();
+        for (i, l) in a.level.iter().enumerate() {
+            let path = [Key("alarm"), Key("level"), Index(i)];
+            let threshold = match (l.fraction_of_eat, l.gal) {
+                (Some(x), None) => {
+                    let mut p = path.to_vec();
+                    p.push(Key("fraction_of_eat"));
+                    LevelThreshold::FractionOfEat(self.range(&p, x, 0.0, true, 1.0, "(of EAT)")?)
+                }
+                (None, Some(g)) => {
+                    let mut p = path.to_vec();
+                    p.push(Key("gal"));
+                    LevelThreshold::Gal(self.range(&p, g, 0.0, true, 2000.0, "Gal")?)
+                }
+                _ => {
+                    return Err(self.err(
+                        &path,
+                        "needs exactly one of `fraction_of_eat` (0..1] or `gal` (Gal)",
+                    ));
+                }
+            };
+            levels.push(LevelConfig { name: l.name.clone(), threshold });
+        }
+        let alarm = AlarmConfig {
+            metric,
+            highpass_hz,
+            lowpass_hz,
+            hysteresis_fraction: self.range(
+                &[Key("alarm"), Key("hysteresis_fraction")],
+                a.hysteresis_fraction,
+                0.0,
+                true,
+                1.0,
+                "",
+            )?,
+            release_after_s: self.range(
+                &[Key("alarm"), Key("release_after_s")],
+                a.release_after_s,
+                0.0,
+                false,
+                86_400.0,
+                "s",
+            )?,
+            auto_reset: a.auto_reset,
+            train_stale_after_s: self.range(
+                &[Key("alarm"), Key("train_stale_after_s")],
+                a.train_stale_after_s,
+                0.0,
+                true,
+                3600.0,
+                "s",
+            )?,
+            coincidence_window_s: self.range(
+                &[Key("alarm"), Key("coincidence_window_s")],
+                a.coincidence_window_s,
+                0.0,
+                true,
+                60.0,
+                "s",
+            )?,
+            on_all_sensors_failed,
+            max_trains: self.count(
+                &[Key("alarm"), Key("max_trains")],
+                i64::from(a.max_trains),
+                1,
+                256,
+            )?,
+            levels,
+        };
+
+        if raw.sensor.is_empty() {
+            return Err(self.err(
+                &[Key("sensor")],
+                "is empty; expected at least one [[sensor]] table with id, name and rate_hz",
+            ));
+        }
+        let mut sensors: Vec<SensorConfig> = Vec::new();
+        for (i, s) in raw.sensor.iter().enumerate() {
+            let id = self.count(&[Key("sensor"), Index(i), Key("id")], s.id, 0, 0x5FF)?;
+            if let Some(j) = sensors.iter().position(|o| o.id == id) {
+                return Err(self.err(
+                    &[Key("sensor"), Index(i), Key("id")],
+                    format!("is {id}, already used by sensor[{}]; ids must be unique", j + 1),
+                ));
+            }
+            let rate_hz = self.range(
+                &[Key("sensor"), Index(i), Key("rate_hz")],
+                s.rate_hz,
+                1.0,
+                false,
+                10_000.0,
+                "Hz",
+            )?;
+            sensors.push(SensorConfig { id, name: s.name.clone(), rate_hz });
+        }
+        let n = i64::try_from(sensors.len()).unwrap_or(i64::MAX);
+        if raw.vote.k < 1 || raw.vote.k > n {
+            return Err(self.err(
+                &[Key("vote"), Key("k")],
+                format!(
+                    "is {}; expected 1 <= k <= n, where n = {n} is the number of [[sensor]] tables",
+                    raw.vote.k
+                ),
+            ));
+        }
+        let vote_k = self.count(&[Key("vote"), Key("k")], raw.vote.k, 1, n)?;
+
+        let h = &raw.health;
+        let health = HealthConfig {
+            stale_after_periods: self.count(
+                &[Key("health"), Key("stale_after_periods")],
+                h.stale_after_periods,
+                1,
+                1_000_000,
+            )?,
+            flatline_s: self.range(
+                &[Key("health"), Key("flatline_s")],
+                h.flatline_s,
+                0.0,
+                true,
+                3600.0,
+                "s",
+            )?,
+            max_abs_gal: self.range(
+                &[Key("health"), Key("max_abs_gal")],
+                h.max_abs_gal,
+                0.0,
+                true,
+                100_000.0,
+                "Gal",
+            )?,
+            faulty_after_rejects: self.count(
+                &[Key("health"), Key("faulty_after_rejects")],
+                h.faulty_after_rejects,
+                1,
+                1_000_000,
+            )?,
+            recover_after_good_samples: self.count(
+                &[Key("health"), Key("recover_after_good_samples")],
+                h.recover_after_good_samples,
+                1,
+                1_000_000,
+            )?,
+            max_time_jump_s: self.range(
+                &[Key("health"), Key("max_time_jump_s")],
+                h.max_time_jump_s,
+                0.0,
+                true,
+                3600.0,
+                "s",
+            )?,
+        };
+
+        let r = &raw.record;
+        if r.dir.trim().is_empty() {
+            return Err(self.err(&[Key("record"), Key("dir")], "is empty; expected a directory"));
+        }
+        let record = RecordConfig {
+            dir: PathBuf::from(&r.dir),
+            trigger_gal: self.range(
+                &[Key("record"), Key("trigger_gal")],
+                r.trigger_gal,
+                0.0,
+                true,
+                1000.0,
+                "Gal",
+            )?,
+            pre_s: self.range(&[Key("record"), Key("pre_s")], r.pre_s, 0.0, false, 600.0, "s")?,
+            post_s: self.range(&[Key("record"), Key("post_s")], r.post_s, 0.0, false, 3600.0, "s")?,
+        };
+
+        let x = &raw.iceoryx2;
+        let prefix_ok = !x.service_prefix.is_empty()
+            && x.service_prefix.len() <= 200
+            && x.service_prefix.chars().all(|c| c.is_ascii_graphic());
+        if !prefix_ok {
+            return Err(self.err(
+                &[Key("iceoryx2"), Key("service_prefix")],
+                format!(
+                    "is {:?}; expected 1..200 printable ASCII characters",
+                    x.service_prefix
+                ),
+            ));
+        }
+        let iceoryx2 = Iceoryx2Config {
+            service_prefix: x.service_prefix.clone(),
+            poll_interval_ms: self.range(
+                &[Key("iceoryx2"), Key("poll_interval_ms")],
+                x.poll_interval_ms,
+                0.0,
+                true,
+                1.0,
+                "ms (DESIGN.md §4: at most 1 ms)",
+            )?,
+            subscriber_buffer: self.count(
+                &[Key("iceoryx2"), Key("subscriber_buffer")],
+                x.subscriber_buffer,
+                1024,
+                1 << 20,
+            )? as usize,
+            max_publishers: self.count(
+                &[Key("iceoryx2"), Key("max_publishers")],
+                x.max_publishers,
+                16,
+                1024,
+            )? as usize,
+        };
+        let heartbeat_interval_ms = self.range(
+            &[Key("status"), Key("heartbeat_interval_ms")],
+            raw.status.heartbeat_interval_ms,
+            10.0,
+            false,
+            1000.0,
+            "ms (at least once a second)",
+        )?;
+
+        Ok(Config {
+            source_name: self.file.to_owned(),
+            text: self.text.to_owned(),
+            config_hash: hash64(self.text.as_bytes()),
+            site_name: site.name.clone(),
+            line_max_speed_kmh,
+            absurd_speed_kmh,
+            eat,
+            alarm,
+            vote_k,
+            sensors,
+            health,
+            record,
+            iceoryx2,
+            heartbeat_interval_ms,
+        })
+    }
+
+    fn eat(&self, e: &raw::Eat) -> Result<EatTable, ConfigError> {
+        use Seg::{Index, Key};
+        match e.source.as_str() {
+            "paper" => {
+                if !e.table.is_empty() {
+                    return Err(self.err(
+                        &[Key("eat"), Key("table")],
+                        "is given but `eat.source` is \"paper\"; remove it or set source = \"table\"",
+                    ));
+                }
+                Ok(EatTable::paper())
+            }
+            "table" => {
+                let points: Vec<(f64, f64)> =
+                    e.table.iter().map(|p| (p.speed_kmh, p.eat_gal)).collect();
+                EatTable::from_config_points(&points).map_err(|err| {
+                    let path: Vec<Seg<'_>> = match err {
+                        EatError::Point { index, .. } => {
+                            vec![Key("eat"), Key("table"), Index(index)]
+                        }
+                        _ => vec![Key("eat"), Key("table")],
+                    };
+                    self.err(&path, err.to_string())
+                })
+            }
+            "simulate" => Err(self.err(
+                &[Key("eat"), Key("source")],
+                "is \"simulate\", but this build computes EAT(V) only from \"paper\" (Eq. 4.1) or \
+                 \"table\"; the simulator source is not wired into the daemon yet",
+            )),
+            other => Err(self.err(
+                &[Key("eat"), Key("source")],
+                format!("is {other:?}; expected \"paper\", \"table\" or \"simulate\""),
+            )),
+        }
+    }
+}
+
+/// First 8 bytes of SHA-256, big-endian: the content hash used for configs and tables.
+pub fn hash64(bytes: &[u8]) -> u64 {
+    let digest = Sha256::digest(bytes);
+    let mut first = [0u8; 8];
+    first.copy_from_slice(&digest[..8]);
+    u64::from_be_bytes(first)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn with(replace: &str, by: &str) -> String {
+        assert!(DEFAULT_CONFIG_TOML.contains(replace), "{replace}");
+        DEFAULT_CONFIG_TOML.replacen(replace, by, 1)
+    }
+
+    fn line_of(text: &str, needle: &str) -> usize {
+        text.lines().position(|l| l.contains(needle)).unwrap() + 1
+    }
+
+    #[test]
+    fn embedded_default_is_valid() {
+        let c = Config::embedded_default().unwrap();
+        assert_eq!(c.sensors.len(), 3);
+        assert_eq!(c.vote_k, 2);
+        assert_eq!(c.line_max_speed_kmh, 350.0);
+    }
+
+    /// Each case: an edit to the default, the key the error must name, its line, and a phrase.
+    #[test]
+    fn bad_configs_name_file_line_and_key() {
+        let cases: &[(&str, &str, &str, &str)] = &[
+            ("line_max_speed_kmh = 350.0", "line_max_speed_kmh = -5.0", "line_max_speed_kmh", "expected a number > 0"),
+            ("k = 2", "k = 4", "k = 4", "1 <= k <= n"),
+            ("release_after_s = 30.0", "release_after_ms = 30.0", "release_after_ms", "wrong unit? this key is `release_after_s`, in seconds"),
+            ("metric = \"horizontal\"", "metric = \"vertical\"", "metric =", "expected one of"),
+            ("poll_interval_ms = 1.0", "poll_interval_ms = 5.0", "poll_interval_ms", "at most 1 ms"),
+            ("source = \"paper\"", "source = \"guess\"", "source = \"guess\"", "expected \"paper\""),
+            ("rate_hz = 100.0\n\n[[sensor]]\nid = 2", "rate_hz = 0.0\n\n[[sensor]]\nid = 2", "rate_hz = 0.0", "sensor[1].rate_hz"),
+            ("id = 3", "id = 2", "id = 2\nname = \"pier P6", "already used"),
+        ];
+        for (from, to, line_needle, phrase) in cases {
+            let text = with(from, to);
+            let err = Config::from_toml(&text, "test.toml").unwrap_err().to_string();
+            let line = line_of(&text, line_needle.lines().next().unwrap());
+            let line = if line_needle.contains('\n') {
+                text.find(line_needle).map(|o| text[..o].matches('\n').count() + 1).unwrap()
+            } else {
+                line
+            };
+            assert!(err.starts_with(&format!("test.toml:{line}:")), "{err} (want line {line})");
+            assert!(err.contains(phrase), "{err} (want {phrase:?})");
+        }
+    }
+
+    #[test]
+    fn empty_sensor_list_is_an_error() {
+        let text: String = DEFAULT_CONFIG_TOML
+            .split("[[sensor]]")
+            .enumerate()
+            .map(|(i, part)| {
+                if i == 0 {
+                    part.to_owned()
+                } else {
+                    // Drop the sensor table body up to the next section header.
+                    part.find("\n[").map(|o| part[o..].to_owned()).unwrap_or_default()
+                }
+            })
+            .collect();
+        let err = Config::from_toml(&text, "x.toml").unwrap_err().to_string();
+        assert!(err.contains("`sensor` is empty"), "{err}");
+    }
+
+    #[test]
+    fn syntax_error_has_line() {
+        let text = with("k = 2", "k = = 2");
+        let err = Config::from_toml(&text, "x.toml").unwrap_err().to_string();
+        let line = line_of(&text, "k = = 2");
+        assert!(err.starts_with(&format!("x.toml:{line}:")), "{err}");
+    }
+
+    #[test]
+    fn table_source_validates_monotonicity() {
+        let text = with(
+            "source = \"paper\"",
+            "source = \"table\"\ntable = [\n  { speed_kmh = 0.0, eat_gal = 50.0 },\n  { speed_kmh = 200.0, eat_gal = 70.0 },\n]",
+        );
+        let err = Config::from_toml(&text, "x.toml").unwrap_err().to_string();
+        let line = line_of(&text, "speed_kmh = 200.0");
+        assert!(err.starts_with(&format!("x.toml:{line}:")), "{err}");
+        assert!(err.contains("rises"), "{err}");
+    }
+
+    #[test]
+    fn hash_changes_with_text() {
+        let a = Config::embedded_default().unwrap();
+        let b = Config::from_toml(&with("k = 2", "k = 1"), "x").unwrap();
+        assert_ne!(a.config_hash, b.config_hash);
+    }
+}
