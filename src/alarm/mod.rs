@@ -318,6 +318,8 @@ pub struct Engine {
     vote_k_eff: u32,
     healthy: u32,
     train_overflow_until_ns: TimeNs,
+    /// No time-driven change (stale, release, episode end) can happen before this.
+    next_due_ns: TimeNs,
     counters: Counters,
 }
 
@@ -379,6 +381,7 @@ impl Engine {
             vote_k_eff: s.vote_k,
             healthy,
             train_overflow_until_ns: 0,
+            next_due_ns: 0,
             counters: Counters::default(),
             s,
         };
@@ -456,9 +459,14 @@ impl Engine {
         self.now_ns
     }
 
-    /// Feeds one acceleration sample received at `rx_ns`.
+    /// Feeds one acceleration sample received at `rx_ns`. Time-driven changes that are due (a stale
+    /// train or sensor, a release) are applied first, so decisions do not depend on how often the
+    /// caller ticks.
     pub fn handle_sample(&mut self, rx_ns: TimeNs, sample: &AccelSample) -> SampleOutcome {
         let now = self.advance(rx_ns);
+        if now >= self.next_due_ns {
+            self.handle_tick(now);
+        }
         let idx = match self.sensor_index.get(sample.sensor_id as usize) {
             Some(&i) if i > 0 => usize::from(i - 1),
             _ => {
@@ -521,6 +529,9 @@ impl Engine {
     /// Feeds one train report received at `rx_ns`.
     pub fn handle_train(&mut self, rx_ns: TimeNs, report: &TrainReport) {
         let now = self.advance(rx_ns);
+        if now >= self.next_due_ns {
+            self.handle_tick(now);
+        }
         self.counters.train_reports += 1;
         let leaving = report.flags & train_flags::LEFT_ZONE != 0
             || report.flags & train_flags::IN_ZONE == 0;
@@ -631,6 +642,29 @@ impl Engine {
                 }
             }
         }
+        self.next_due_ns = self.next_deadline(now);
+    }
+
+    /// The earliest time at which a tick can change anything, computed after a full tick. Inputs only
+    /// move deadlines later, so this stays a safe lower bound until the next full tick.
+    fn next_deadline(&self, now: TimeNs) -> TimeNs {
+        let mut due = TimeNs::MAX;
+        for s in &self.sensors {
+            if let Some(d) = s.stale_deadline() {
+                due = due.min(d);
+            }
+        }
+        for slot in self.slots.iter().skip(1).filter(|s| s.active && !s.stale) {
+            due = due.min(slot.last_rx_ns.saturating_add(self.s.train_stale_ns).saturating_add(1));
+        }
+        // Quiet periods are only extended by inputs, so these are lower bounds too.
+        if self.episode.is_some() {
+            due = due.min(self.episode_last_trigger_ns.saturating_add(self.s.post_ns));
+        }
+        for l in self.slots.iter().flat_map(|s| s.levels.iter()).filter(|l| l.latched) {
+            due = due.min(l.last_active_ns.saturating_add(self.s.release_ns));
+        }
+        due.max(now)
     }
 
     /// An operator reset: releases every latched alarm whose quiet time has elapsed; the others

@@ -170,6 +170,11 @@ impl SensorState {
         self.window.peak(now)
     }
 
+    /// When this sensor becomes stale if nothing arrives (None if already faulty).
+    pub fn stale_deadline(&self) -> Option<TimeNs> {
+        self.fault.is_none().then(|| self.last_rx_ns.saturating_add(self.stale_ns).saturating_add(1))
+    }
+
     pub fn running_pga_gal(&self) -> f64 {
         self.running_pga_gal
     }
