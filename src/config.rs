@@ -163,6 +163,10 @@ pub mod raw {
         pub trigger_gal: f64,
         pub pre_s: f64,
         pub post_s: f64,
+        #[serde(default)]
+        pub retention_bytes: Option<i64>,
+        #[serde(default)]
+        pub retention_days: Option<f64>,
     }
 
     #[derive(Debug, Deserialize)]
@@ -291,6 +295,10 @@ pub struct RecordConfig {
     pub pre_s: f64,
     /// Post-quiet time, s.
     pub post_s: f64,
+    /// Delete the oldest closed episodes while the directory holds more than this, bytes.
+    pub retention_bytes: Option<u64>,
+    /// Delete closed episodes older than this, days.
+    pub retention_days: Option<f64>,
 }
 
 /// iceoryx2 transport settings.
@@ -842,6 +850,27 @@ impl Validator<'_> {
             )?,
             pre_s: self.range(&[Key("record"), Key("pre_s")], r.pre_s, 0.0, false, 600.0, "s")?,
             post_s: self.range(&[Key("record"), Key("post_s")], r.post_s, 0.0, false, 3600.0, "s")?,
+            retention_bytes: match r.retention_bytes {
+                None => None,
+                Some(b) if b >= 1 << 20 => u64::try_from(b).ok(),
+                Some(b) => {
+                    return Err(self.err(
+                        &[Key("record"), Key("retention_bytes")],
+                        format!("is {b}; expected at least 1048576 bytes (1 MiB), or omit the key"),
+                    ));
+                }
+            },
+            retention_days: match r.retention_days {
+                None => None,
+                Some(d) => Some(self.range(
+                    &[Key("record"), Key("retention_days")],
+                    d,
+                    0.0,
+                    true,
+                    36_500.0,
+                    "days",
+                )?),
+            },
         };
 
         let x = &raw.iceoryx2;
@@ -986,6 +1015,8 @@ mod tests {
             ("source = \"paper\"", "source = \"guess\"", "source = \"guess\"", "expected \"paper\""),
             ("rate_hz = 100.0\n\n[[sensor]]\nid = 2", "rate_hz = 0.0\n\n[[sensor]]\nid = 2", "rate_hz = 0.0", "sensor[1].rate_hz"),
             ("id = 3", "id = 2", "id = 2\nname = \"pier P6", "already used"),
+            ("retention_days = 365.0", "retention_days = -1.0", "retention_days", "days"),
+            ("retention_bytes = 10737418240", "retention_bytes = 5", "retention_bytes", "1 MiB"),
         ];
         for (from, to, line_needle, phrase) in cases {
             let text = with(from, to);

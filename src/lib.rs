@@ -7,4 +7,5 @@
 pub mod alarm;
 pub mod config;
 pub mod eat;
+pub mod record;
 pub mod types;

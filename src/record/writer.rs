@@ -1,0 +1,816 @@
+//! The recorder thread: drains the queue, keeps the pre-trigger ring buffer, writes one MCAP file per
+//! episode, reports and retries write errors, and applies retention after each closed episode.
+//!
+//! **Invariant:** nothing here can block the sender: the thread only ever reads the queue. Every
+//! lost message is counted and logged at ERROR (queue drops as `/gap` records, write failures as
+//! unwritten messages).
+
+use std::collections::{BTreeMap, HashMap, VecDeque};
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::time::{Duration, Instant, SystemTime};
+
+use mcap::records::{MessageHeader, Metadata};
+use serde::Serialize;
+
+use super::schema::{self, ChannelKind};
+use super::{Compression, RecordMsg, RecorderSettings, RecorderStats, Shared, stats_of};
+use crate::alarm::Action;
+use crate::types::{TimeNs, train_flags};
+
+/// What the thread did, returned by `RecorderThread::join`.
+#[derive(Debug, Clone, Default)]
+pub struct RecorderSummary {
+    /// Files closed and renamed to `.mcap`, in order.
+    pub files: Vec<PathBuf>,
+    /// Final counters.
+    pub stats: RecorderStats,
+}
+
+/// One entry of the ring buffer: a message, or a gap the recorder noticed.
+#[derive(Debug, Clone, Copy)]
+enum Entry {
+    Msg(RecordMsg),
+    Gap(schema::GapMsg),
+}
+
+impl Entry {
+    fn rx_ns(&self) -> TimeNs {
+        match self {
+            Entry::Msg(m) => m.rx_ns().unwrap_or(0),
+            Entry::Gap(g) => g.t_ns,
+        }
+    }
+}
+
+/// State older than the ring that a self-contained episode needs: the last report and threshold of
+/// every train still in the zone, the last mode, the faults of sensors not voting.
+#[derive(Debug, Default, Clone)]
+struct Snapshot {
+    trains: BTreeMap<u32, RecordMsg>,
+    thresholds: BTreeMap<u32, RecordMsg>,
+    sensor_faults: BTreeMap<u32, RecordMsg>,
+    mode: Option<RecordMsg>,
+}
+
+impl Snapshot {
+    /// Folds a message leaving the ring into the state.
+    fn fold(&mut self, e: &Entry) {
+        let Entry::Msg(m) = e else { return };
+        match m {
+            RecordMsg::Train { report, .. } => {
+                let leaving = report.flags & train_flags::LEFT_ZONE != 0
+                    || report.flags & train_flags::IN_ZONE == 0;
+                if leaving {
+                    self.trains.remove(&report.train_id);
+                } else {
+                    self.trains.insert(report.train_id, *m);
+                }
+            }
+            RecordMsg::Action { action, .. } => match action {
+                Action::Threshold { train_id, reason, .. } => {
+                    if *reason == crate::alarm::ThresholdReason::Left {
+                        self.thresholds.remove(train_id);
+                    } else {
+                        self.thresholds.insert(*train_id, *m);
+                    }
+                }
+                Action::SensorHealth { sensor_id, fault, .. } => {
+                    if fault.is_some() {
+                        self.sensor_faults.insert(*sensor_id, *m);
+                    } else {
+                        self.sensor_faults.remove(sensor_id);
+                    }
+                }
+                Action::Mode { .. } => self.mode = Some(*m),
+                _ => {}
+            },
+            _ => {}
+        }
+    }
+
+    /// The state as messages, oldest first.
+    fn messages(&self) -> Vec<Entry> {
+        let mut v: Vec<RecordMsg> = self
+            .trains
+            .values()
+            .chain(self.thresholds.values())
+            .chain(self.sensor_faults.values())
+            .chain(self.mode.iter())
+            .copied()
+            .collect();
+        v.sort_by_key(|m| m.rx_ns().unwrap_or(0));
+        v.into_iter().map(Entry::Msg).collect()
+    }
+}
+
+/// The episode being recorded.
+#[derive(Debug)]
+struct Episode {
+    id: u64,
+    t_ns: TimeNs,
+    pre_from_ns: TimeNs,
+    sensor_id: u32,
+    metric_gal: f64,
+    /// The open file, or `None` after an error until a retry succeeds.
+    file: Option<EpisodeFile>,
+    /// Files of this episode written so far (1 = the first).
+    files_started: u32,
+    retry_at: Option<Instant>,
+    /// Messages not written since the last error (logged when writing resumes or the episode ends).
+    unwritten_since_error: u64,
+    /// `.part` files abandoned after an error; recovered when the episode closes.
+    abandoned: Vec<PathBuf>,
+}
+
+/// An open MCAP file.
+struct EpisodeFile {
+    part: PathBuf,
+    final_path: PathBuf,
+    writer: mcap::Writer<BufWriter<File>>,
+    /// A second handle on the file, for fsync.
+    sync: File,
+    schema_ids: [u16; ChannelKind::ALL.len()],
+    /// Channel ids of per-sensor topics, indexed by sensor id (0 = not yet added).
+    accel: Vec<u16>,
+    pga: Vec<u16>,
+    channels: HashMap<(ChannelKind, u32), u16>,
+    seq: u32,
+    unflushed: u64,
+    messages: u64,
+}
+
+impl std::fmt::Debug for EpisodeFile {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("EpisodeFile").field("part", &self.part).field("messages", &self.messages).finish()
+    }
+}
+
+/// Sensor ids below this use the fast channel table.
+const FAST_IDS: usize = 4096;
+
+impl EpisodeFile {
+    fn channel(&mut self, kind: ChannelKind, id: u32) -> Result<u16, mcap::McapError> {
+        let fast = match kind {
+            ChannelKind::Accel => self.accel.get(id as usize).copied(),
+            ChannelKind::Pga => self.pga.get(id as usize).copied(),
+            _ => None,
+        };
+        if let Some(c) = fast.filter(|&c| c != 0) {
+            return Ok(c);
+        }
+        if let Some(&c) = self.channels.get(&(kind, id)) {
+            return Ok(c);
+        }
+        let topic = match kind {
+            ChannelKind::Accel => schema::accel_topic(id),
+            ChannelKind::Pga => schema::pga_topic(id),
+            ChannelKind::Train => schema::train_topic(id),
+            ChannelKind::Threshold => schema::threshold_topic(id),
+            ChannelKind::Alarm => schema::ALARM_TOPIC.to_owned(),
+            ChannelKind::Health => schema::HEALTH_TOPIC.to_owned(),
+            ChannelKind::Gap => schema::GAP_TOPIC.to_owned(),
+            ChannelKind::Status => schema::STATUS_TOPIC.to_owned(),
+            ChannelKind::Episode => schema::EPISODE_TOPIC.to_owned(),
+            ChannelKind::Reset => schema::RESET_TOPIC.to_owned(),
+        };
+        let sid = self.schema_ids[kind as usize];
+        let c = self.writer.add_channel(sid, &topic, schema::MESSAGE_ENCODING, &BTreeMap::new())?;
+        let slot = match kind {
+            ChannelKind::Accel => self.accel.get_mut(id as usize),
+            ChannelKind::Pga => self.pga.get_mut(id as usize),
+            _ => None,
+        };
+        match slot {
+            Some(s) => *s = c,
+            None => {
+                self.channels.insert((kind, id), c);
+            }
+        }
+        Ok(c)
+    }
+
+    fn write<T: Serialize>(
+        &mut self,
+        buf: &mut Vec<u8>,
+        kind: ChannelKind,
+        id: u32,
+        log_time: TimeNs,
+        publish_time: TimeNs,
+        msg: &T,
+    ) -> Result<(), mcap::McapError> {
+        let channel_id = self.channel(kind, id)?;
+        buf.clear();
+        // Serialising plain structs into a Vec cannot fail except on a non-string map key.
+        serde_json::to_writer(&mut *buf, msg)
+            .map_err(|e| mcap::McapError::Io(std::io::Error::other(e)))?;
+        self.seq = self.seq.wrapping_add(1);
+        self.writer.write_to_known_channel(
+            &MessageHeader { channel_id, sequence: self.seq, log_time, publish_time },
+            buf,
+        )?;
+        self.unflushed += 1;
+        self.messages += 1;
+        Ok(())
+    }
+
+    /// Writes one entry; returns the number of MCAP messages written.
+    fn write_entry(&mut self, buf: &mut Vec<u8>, e: &Entry) -> Result<u64, mcap::McapError> {
+        match e {
+            Entry::Gap(g) => {
+                self.write(buf, ChannelKind::Gap, 0, g.t_ns, g.t_ns, g)?;
+                Ok(1)
+            }
+            Entry::Msg(m) => match m {
+                RecordMsg::Sample { rx_ns, sample, outcome } => {
+                    let id = sample.sensor_id;
+                    let a = schema::AccelMsg::from(sample);
+                    self.write(buf, ChannelKind::Accel, id, *rx_ns, sample.t_ns, &a)?;
+                    let p = schema::PgaMsg::new(sample, outcome);
+                    self.write(buf, ChannelKind::Pga, id, *rx_ns, sample.t_ns, &p)?;
+                    Ok(2)
+                }
+                RecordMsg::Train { rx_ns, report } => {
+                    let t = schema::TrainMsg::from(report);
+                    self.write(buf, ChannelKind::Train, report.train_id, *rx_ns, report.t_ns, &t)?;
+                    Ok(1)
+                }
+                RecordMsg::Action { rx_ns, action } => {
+                    self.write_action(buf, *rx_ns, action)?;
+                    Ok(1)
+                }
+                RecordMsg::Reset { rx_ns } => {
+                    let r = schema::ResetMsg { t_ns: *rx_ns };
+                    self.write(buf, ChannelKind::Reset, 0, *rx_ns, *rx_ns, &r)?;
+                    Ok(1)
+                }
+                RecordMsg::Status(s) => {
+                    self.write(buf, ChannelKind::Status, 0, s.t_ns, s.t_ns, s)?;
+                    Ok(1)
+                }
+                RecordMsg::Shutdown => Ok(0),
+            },
+        }
+    }
+
+    fn write_action(
+        &mut self,
+        buf: &mut Vec<u8>,
+        rx_ns: TimeNs,
+        action: &Action,
+    ) -> Result<(), mcap::McapError> {
+        match *action {
+            Action::Alarm { alarm, cause } => {
+                let m = schema::AlarmMsg::new(&alarm, cause);
+                self.write(buf, ChannelKind::Alarm, 0, rx_ns, alarm.t_ns, &m)
+            }
+            Action::Threshold {
+                t_ns,
+                train_id,
+                speed_reported_kmh,
+                speed_used_kmh,
+                threshold_gal,
+                reason,
+            } => {
+                let m = schema::ThresholdMsg {
+                    t_ns,
+                    train_id,
+                    speed_reported_kmh,
+                    speed_used_kmh,
+                    threshold_gal,
+                    reason: schema::enum_name(&reason),
+                };
+                self.write(buf, ChannelKind::Threshold, train_id, rx_ns, t_ns, &m)
+            }
+            Action::EpisodeOpened { episode_id, t_ns, pre_from_ns, sensor_id, metric_gal } => {
+                let m = schema::EpisodeMsg {
+                    t_ns,
+                    episode_id,
+                    opened: true,
+                    pre_from_ns,
+                    sensor_id,
+                    metric_gal,
+                };
+                self.write(buf, ChannelKind::Episode, 0, rx_ns, t_ns, &m)
+            }
+            Action::EpisodeClosed { episode_id, t_ns } => {
+                let m = schema::EpisodeMsg {
+                    t_ns,
+                    episode_id,
+                    opened: false,
+                    pre_from_ns: 0,
+                    sensor_id: 0,
+                    metric_gal: 0.0,
+                };
+                self.write(buf, ChannelKind::Episode, 0, rx_ns, t_ns, &m)
+            }
+            Action::Health { t_ns, .. }
+            | Action::SensorHealth { t_ns, .. }
+            | Action::Mode { t_ns, .. }
+            | Action::Warning { t_ns, .. }
+            | Action::ResetRefused { t_ns, .. } => {
+                self.write(buf, ChannelKind::Health, 0, rx_ns, t_ns, action)
+            }
+        }
+    }
+}
+
+/// `20261212T081530Z` for a time in ns since the UNIX epoch.
+pub(crate) fn iso_basic(t_ns: TimeNs) -> String {
+    let secs = i64::try_from(t_ns / 1_000_000_000).unwrap_or(i64::MAX);
+    match chrono::DateTime::from_timestamp(secs, 0) {
+        Some(t) => t.format("%Y%m%dT%H%M%SZ").to_string(),
+        None => format!("{secs}"),
+    }
+}
+
+/// The recorder's state on its thread.
+struct Rec {
+    s: RecorderSettings,
+    shared: Arc<Shared>,
+    pre_ns: u64,
+    ring: VecDeque<Entry>,
+    newest_rx_ns: TimeNs,
+    snapshot: Snapshot,
+    episode: Option<Episode>,
+    buf: Vec<u8>,
+    last_flush: Instant,
+    files: Vec<PathBuf>,
+    ring_full_warned: bool,
+    dir_error_logged: bool,
+}
+
+/// The thread body.
+pub(super) fn run(
+    settings: RecorderSettings,
+    rx: Receiver<RecordMsg>,
+    shared: Arc<Shared>,
+) -> RecorderSummary {
+    let pre_ns = (settings.pre_s.max(0.0) * 1e9).round() as u64;
+    let mut rec = Rec {
+        pre_ns,
+        ring: VecDeque::with_capacity(settings.ring_max_msgs.min(1 << 16)),
+        newest_rx_ns: 0,
+        snapshot: Snapshot::default(),
+        episode: None,
+        buf: Vec::with_capacity(512),
+        last_flush: Instant::now(),
+        files: Vec::new(),
+        ring_full_warned: false,
+        dir_error_logged: false,
+        shared,
+        s: settings,
+    };
+    if let Err(e) = std::fs::create_dir_all(&rec.s.dir) {
+        tracing::error!(dir = %rec.s.dir.display(), error = %e, "episode directory cannot be created; will retry when an episode opens");
+        rec.dir_error_logged = true;
+    } else {
+        rec.retention();
+    }
+    let tick = rec.s.flush_interval.min(rec.s.retry_interval).max(Duration::from_millis(1));
+    let mut since_check = 0u32;
+    loop {
+        match rx.recv_timeout(tick) {
+            Ok(RecordMsg::Shutdown) => break,
+            Ok(msg) => {
+                rec.handle(msg);
+                since_check += 1;
+                // Under load, look at the clock and the drop counter every 256 messages only.
+                if since_check < 256 {
+                    continue;
+                }
+            }
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+        since_check = 0;
+        rec.check_gap();
+        rec.periodic(Instant::now());
+    }
+    rec.check_gap();
+    if let Some(ep) = rec.episode.take() {
+        tracing::info!(episode_id = ep.id, "recorder shutting down: closing the open episode");
+        rec.close_episode(ep);
+    }
+    RecorderSummary { files: rec.files, stats: stats_of(&rec.shared) }
+}
+
+impl Rec {
+    fn handle(&mut self, msg: RecordMsg) {
+        let entry = Entry::Msg(msg);
+        self.push_ring(entry);
+        match msg {
+            RecordMsg::Action { action: Action::EpisodeOpened { .. }, .. } => self.open_episode(msg),
+            RecordMsg::Action { action: Action::EpisodeClosed { episode_id, .. }, .. } => {
+                self.write_live(&entry);
+                match self.episode.take() {
+                    Some(ep) if ep.id == episode_id => self.close_episode(ep),
+                    Some(ep) => {
+                        tracing::warn!(
+                            open = ep.id,
+                            closed = episode_id,
+                            "episode close for an episode that is not open; keeping the open one"
+                        );
+                        self.episode = Some(ep);
+                    }
+                    None => {}
+                }
+            }
+            _ => self.write_live(&entry),
+        }
+    }
+
+    fn push_ring(&mut self, e: Entry) {
+        let rx = e.rx_ns();
+        self.newest_rx_ns = self.newest_rx_ns.max(rx);
+        let oldest_kept = self.newest_rx_ns.saturating_sub(self.pre_ns);
+        while let Some(front) = self.ring.front() {
+            let too_old = front.rx_ns() < oldest_kept;
+            let too_many = self.ring.len() >= self.s.ring_max_msgs;
+            if !too_old && !too_many {
+                break;
+            }
+            if too_many && !too_old && !self.ring_full_warned {
+                self.ring_full_warned = true;
+                tracing::warn!(
+                    ring_max_msgs = self.s.ring_max_msgs,
+                    "pre-trigger ring is full before pre_s: episodes will hold less pre-trigger data"
+                );
+            }
+            if let Some(old) = self.ring.pop_front() {
+                self.snapshot.fold(&old);
+            }
+        }
+        self.ring.push_back(e);
+    }
+
+    fn write_live(&mut self, e: &Entry) {
+        let Some(ep) = self.episode.as_mut() else { return };
+        let Some(file) = ep.file.as_mut() else {
+            ep.unwritten_since_error += 1;
+            self.shared.unwritten_msgs.fetch_add(1, Ordering::Relaxed);
+            return;
+        };
+        match file.write_entry(&mut self.buf, e) {
+            Ok(n) => {
+                self.shared.written_msgs.fetch_add(n, Ordering::Relaxed);
+            }
+            Err(err) => {
+                ep.unwritten_since_error += 1;
+                self.shared.unwritten_msgs.fetch_add(1, Ordering::Relaxed);
+                self.fail_file("write", &err.to_string());
+            }
+        }
+    }
+
+    /// Abandons the open file after an error: logs, counts, schedules a retry.
+    fn fail_file(&mut self, op: &str, err: &str) {
+        let retry = self.s.retry_interval;
+        let Some(ep) = self.episode.as_mut() else { return };
+        self.shared.write_errors.fetch_add(1, Ordering::Relaxed);
+        if let Some(f) = ep.file.take() {
+            tracing::error!(
+                episode_id = ep.id,
+                file = %f.part.display(),
+                op,
+                error = %err,
+                written = f.messages,
+                retry_s = retry.as_secs_f64(),
+                "episode recording failed: messages are being lost; alarms are not affected; will retry"
+            );
+            ep.abandoned.push(f.part.clone());
+            // Dropping the mcap writer would call finish() on a broken stream; take the file out.
+            drop(f.writer.into_inner());
+        } else {
+            tracing::error!(episode_id = ep.id, op, error = %err, retry_s = retry.as_secs_f64(),
+                "episode file cannot be opened: messages are being lost; alarms are not affected; will retry");
+        }
+        ep.retry_at = Some(Instant::now() + retry);
+    }
+
+    fn open_episode(&mut self, msg: RecordMsg) {
+        let RecordMsg::Action {
+            action: Action::EpisodeOpened { episode_id, t_ns, pre_from_ns, sensor_id, metric_gal },
+            ..
+        } = msg
+        else {
+            return;
+        };
+        if let Some(prev) = self.episode.take() {
+            tracing::warn!(
+                open = prev.id,
+                new = episode_id,
+                "episode opened while another is open; closing the previous one"
+            );
+            self.close_episode(prev);
+        }
+        self.shared.open_episode.store(episode_id + 1, Ordering::Relaxed);
+        self.episode = Some(Episode {
+            id: episode_id,
+            t_ns,
+            pre_from_ns,
+            sensor_id,
+            metric_gal,
+            file: None,
+            files_started: 0,
+            retry_at: None,
+            unwritten_since_error: 0,
+            abandoned: Vec::new(),
+        });
+        self.start_file();
+    }
+
+    /// Opens a file for the open episode and writes the metadata, the snapshot and the ring from
+    /// `pre_from_ns` on. A continuation file (after an error) repeats the ring, so the messages of
+    /// the last `pre_s` that the failed file lost are in it.
+    fn start_file(&mut self) {
+        let Some(ep) = self.episode.as_mut() else { return };
+        ep.retry_at = None;
+        ep.files_started += 1;
+        let index = ep.files_started;
+        let (id, t_ns, pre_from_ns) = (ep.id, ep.t_ns, ep.pre_from_ns);
+        let base = if index == 1 {
+            format!("{}-{id}", iso_basic(t_ns))
+        } else {
+            format!("{}-{id}-cont{}", iso_basic(t_ns), index - 1)
+        };
+        let opened = open_file(&self.s, &base, ep, index);
+        let mut file = match opened {
+            Ok(f) => f,
+            Err(e) => {
+                self.fail_file("open", &e);
+                return;
+            }
+        };
+        // Ring entries older than the pre-trigger start are state too.
+        let mut snap = self.snapshot.clone();
+        for e in self.ring.iter().filter(|e| e.rx_ns() < pre_from_ns) {
+            snap.fold(e);
+        }
+        let entries = snap.messages();
+        let mut written = 0u64;
+        let mut result = Ok(());
+        for e in entries.iter().chain(self.ring.iter().filter(|e| e.rx_ns() >= pre_from_ns)) {
+            match file.write_entry(&mut self.buf, e) {
+                Ok(n) => written += n,
+                Err(err) => {
+                    result = Err(err);
+                    break;
+                }
+            }
+        }
+        self.shared.written_msgs.fetch_add(written, Ordering::Relaxed);
+        let ep = self.episode.as_mut();
+        let Some(ep) = ep else { return };
+        if ep.unwritten_since_error > 0 {
+            tracing::error!(
+                episode_id = id,
+                unwritten = ep.unwritten_since_error,
+                file = %file.part.display(),
+                "episode recording resumed; messages older than pre_s from the outage are lost"
+            );
+            ep.unwritten_since_error = 0;
+        } else {
+            tracing::info!(episode_id = id, file = %file.part.display(), "episode recording started");
+        }
+        ep.file = Some(file);
+        if let Err(err) = result {
+            self.fail_file("write", &err.to_string());
+            return;
+        }
+        self.flush(Instant::now());
+    }
+
+    fn flush(&mut self, now: Instant) {
+        self.last_flush = now;
+        let fsync = self.s.fsync_on_flush;
+        let Some(f) = self.episode.as_mut().and_then(|e| e.file.as_mut()) else { return };
+        if f.unflushed == 0 {
+            return;
+        }
+        let r = f.writer.flush().map_err(|e| e.to_string()).and_then(|()| {
+            if fsync { f.sync.sync_data().map_err(|e| e.to_string()) } else { Ok(()) }
+        });
+        match r {
+            Ok(()) => f.unflushed = 0,
+            Err(e) => self.fail_file("flush", &e),
+        }
+    }
+
+    fn periodic(&mut self, now: Instant) {
+        if now.duration_since(self.last_flush) >= self.s.flush_interval {
+            self.flush(now);
+        }
+        let retry_due = self
+            .episode
+            .as_ref()
+            .and_then(|e| e.retry_at)
+            .is_some_and(|at| now >= at);
+        if retry_due {
+            self.start_file();
+        }
+    }
+
+    fn check_gap(&mut self) {
+        let dropped = self.shared.dropped_pending.swap(0, Ordering::Relaxed);
+        if dropped == 0 {
+            return;
+        }
+        let total = self.shared.dropped_total.load(Ordering::Relaxed);
+        tracing::error!(
+            dropped,
+            dropped_total = total,
+            "recorder queue full: messages dropped; a /gap record marks the hole (alarms are not affected)"
+        );
+        let g = Entry::Gap(schema::GapMsg { t_ns: self.newest_rx_ns, dropped, dropped_total: total });
+        self.push_ring(g);
+        self.write_live(&g);
+    }
+
+    fn close_episode(&mut self, mut ep: Episode) {
+        self.shared.open_episode.store(0, Ordering::Relaxed);
+        if ep.unwritten_since_error > 0 {
+            tracing::error!(
+                episode_id = ep.id,
+                unwritten = ep.unwritten_since_error,
+                "episode closed while its file could not be written: messages lost"
+            );
+        }
+        if let Some(f) = ep.file.take() {
+            match finish_file(f) {
+                Ok(path) => {
+                    tracing::info!(episode_id = ep.id, file = %path.display(), "episode recorded");
+                    self.shared.episodes_closed.fetch_add(1, Ordering::Relaxed);
+                    self.files.push(path);
+                }
+                Err((part, e)) => {
+                    self.shared.write_errors.fetch_add(1, Ordering::Relaxed);
+                    tracing::error!(episode_id = ep.id, file = %part.display(), error = %e,
+                        "episode file could not be finished; it stays .part and is recovered on the next start");
+                }
+            }
+        }
+        // Files abandoned after errors: make them readable now that writing may work again.
+        for part in ep.abandoned.drain(..) {
+            match super::recover::recover_file(&part) {
+                Ok(r) => tracing::info!(from = %part.display(), to = ?r.to, messages = r.messages,
+                    "abandoned episode file recovered"),
+                Err(e) => tracing::error!(file = %part.display(), error = %e,
+                    "abandoned episode file could not be recovered now; recover_dir will retry on the next start"),
+            }
+        }
+        self.retention();
+    }
+
+    fn retention(&mut self) {
+        let open = self.episode.as_ref().and_then(|e| e.file.as_ref()).map(|f| f.part.clone());
+        match super::recover::apply_retention(&self.s.dir, &self.s.retention, SystemTime::now(), open.as_deref()) {
+            Ok(deleted) => {
+                for p in &deleted {
+                    tracing::info!(file = %p.display(), "retention: deleted old episode");
+                }
+                self.shared.files_deleted.fetch_add(deleted.len() as u64, Ordering::Relaxed);
+            }
+            Err(e) => tracing::error!(error = %e, "retention could not be applied"),
+        }
+    }
+}
+
+/// Creates the `.part` file, the writer, the schemas and the metadata, and flushes them out.
+fn open_file(
+    s: &RecorderSettings,
+    base: &str,
+    ep: &Episode,
+    index: u32,
+) -> Result<EpisodeFile, String> {
+    std::fs::create_dir_all(&s.dir).map_err(|e| format!("create {}: {e}", s.dir.display()))?;
+    let mut name = base.to_owned();
+    let mut n = 1;
+    let (file, part) = loop {
+        let part = s.dir.join(format!("{name}.mcap.part"));
+        let final_path = s.dir.join(format!("{name}.mcap"));
+        if !final_path.exists() {
+            match std::fs::OpenOptions::new().write(true).create_new(true).open(&part) {
+                Ok(f) => break (f, part),
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+                Err(e) => return Err(format!("create {}: {e}", part.display())),
+            }
+        }
+        n += 1;
+        if n > 100 {
+            return Err(format!("{}: 100 files with this name exist", part.display()));
+        }
+        name = format!("{base}-{n}");
+    };
+    let final_path = s.dir.join(format!("{name}.mcap"));
+    let sync = file.try_clone().map_err(|e| format!("dup {}: {e}", part.display()))?;
+    let compression = match s.compression {
+        Compression::Zstd => Some(mcap::Compression::Zstd),
+        Compression::Lz4 => Some(mcap::Compression::Lz4),
+        Compression::None => None,
+    };
+    let mcap_err = |e: mcap::McapError| format!("{}: {e}", part.display());
+    let mut writer = mcap::WriteOptions::new()
+        .compression(compression)
+        .chunk_size(Some(s.chunk_size_bytes))
+        .compression_threads(0)
+        .profile("")
+        .library(format!("railquake {}", s.metadata.software_version))
+        .create(BufWriter::with_capacity(1 << 16, file))
+        .map_err(mcap_err)?;
+    let mut schema_ids = [0u16; ChannelKind::ALL.len()];
+    for k in ChannelKind::ALL {
+        let (name, text) = schema::schema_for(k);
+        schema_ids[k as usize] =
+            writer.add_schema(name, schema::SCHEMA_ENCODING, text.as_bytes()).map_err(mcap_err)?;
+    }
+    let m = &s.metadata;
+    let rq: BTreeMap<String, String> = [
+        ("software_version", m.software_version.clone()),
+        ("config_hash", format!("{:016x}", m.config_hash)),
+        ("eat_hash", format!("{:016x}", m.eat_hash)),
+        ("eat_cache_key", m.eat_cache_key.clone().unwrap_or_default()),
+        ("site_name", m.site_name.clone()),
+        ("episode_id", ep.id.to_string()),
+        ("first_episode_id", ep.id.to_string()),
+        ("trigger_t_ns", ep.t_ns.to_string()),
+        ("pre_from_ns", ep.pre_from_ns.to_string()),
+        ("trigger_sensor_id", ep.sensor_id.to_string()),
+        ("trigger_metric_gal", ep.metric_gal.to_string()),
+        ("engine_start_ns", m.engine_start_ns.to_string()),
+        ("pre_s", s.pre_s.to_string()),
+        ("file_index", index.to_string()),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_owned(), v))
+    .collect();
+    let config: BTreeMap<String, String> = [
+        ("text", m.config_text.clone()),
+        ("hash", format!("{:016x}", m.config_hash)),
+        ("source", m.config_source.clone()),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_owned(), v))
+    .collect();
+    let eat: BTreeMap<String, String> = [
+        ("table_json", m.eat_json.clone()),
+        ("hash", format!("{:016x}", m.eat_hash)),
+        ("cache_key", m.eat_cache_key.clone().unwrap_or_default()),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_owned(), v))
+    .collect();
+    for (name, metadata) in
+        [(schema::META_RAILQUAKE, rq), (schema::META_CONFIG, config), (schema::META_EAT, eat)]
+    {
+        writer
+            .write_metadata(&Metadata { name: name.to_owned(), metadata })
+            .map_err(mcap_err)?;
+    }
+    writer.flush().map_err(mcap_err)?;
+    Ok(EpisodeFile {
+        part,
+        final_path,
+        writer,
+        sync,
+        schema_ids,
+        accel: vec![0; FAST_IDS],
+        pga: vec![0; FAST_IDS],
+        channels: HashMap::new(),
+        seq: 0,
+        unflushed: 0,
+        messages: 0,
+    })
+}
+
+/// `finish()` (its error handled here, not lost in `Drop`), flush, fsync, rename, fsync the
+/// directory. On error returns the `.part` path, which stays for recovery.
+fn finish_file(mut f: EpisodeFile) -> Result<PathBuf, (PathBuf, String)> {
+    let part = f.part.clone();
+    let err = |what: &str, e: &dyn std::fmt::Display| (part.clone(), format!("{what}: {e}"));
+    if let Err(e) = f.writer.finish() {
+        drop(f.writer.into_inner());
+        return Err(err("finish", &e));
+    }
+    let mut buffered = f.writer.into_inner();
+    buffered.flush().map_err(|e| err("flush", &e))?;
+    let file = buffered.into_inner().map_err(|e| err("flush", &e.into_error()))?;
+    file.sync_all().map_err(|e| err("fsync", &e))?;
+    drop(file);
+    std::fs::rename(&f.part, &f.final_path).map_err(|e| err("rename", &e))?;
+    sync_dir(&f.final_path);
+    Ok(f.final_path)
+}
+
+/// fsyncs the directory of a file so a rename survives a power cut (best effort: logged).
+pub(crate) fn sync_dir(path: &Path) {
+    if let Some(dir) = path.parent() {
+        if let Err(e) = File::open(dir).and_then(|d| d.sync_all()) {
+            tracing::warn!(dir = %dir.display(), error = %e, "directory fsync failed");
+        }
+    }
+}
