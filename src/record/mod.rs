@@ -270,6 +270,7 @@ struct Shared {
     dropped_total: AtomicU64,
     dropped_pending: AtomicU64,
     written_msgs: AtomicU64,
+    flushed_msgs: AtomicU64,
     unwritten_msgs: AtomicU64,
     write_errors: AtomicU64,
     episodes_closed: AtomicU64,
@@ -285,6 +286,8 @@ pub struct RecorderStats {
     pub dropped_msgs: u64,
     /// MCAP messages written (a sample is two: `/accel` and `/pga`).
     pub written_msgs: u64,
+    /// Of those, the messages on disk as of the last successful flush (readable after a crash).
+    pub flushed_msgs: u64,
     /// Messages of an open episode that could not be written (disk full, I/O error).
     pub unwritten_msgs: u64,
     /// Failed opens, writes, flushes or closes.
@@ -335,6 +338,7 @@ fn stats_of(s: &Shared) -> RecorderStats {
     RecorderStats {
         dropped_msgs: s.dropped_total.load(Ordering::Relaxed),
         written_msgs: s.written_msgs.load(Ordering::Relaxed),
+        flushed_msgs: s.flushed_msgs.load(Ordering::Relaxed),
         unwritten_msgs: s.unwritten_msgs.load(Ordering::Relaxed),
         write_errors: s.write_errors.load(Ordering::Relaxed),
         episodes_closed: s.episodes_closed.load(Ordering::Relaxed),

@@ -51,6 +51,10 @@ pub(crate) fn scan(buf: &[u8]) -> Scanned {
         }
         Err(e) => stopped_by = Some(e.to_string()),
     }
+    if stopped_by.is_none() && !matches!(mcap::Summary::read(buf), Ok(Some(_))) {
+        // The scan ended cleanly at a record boundary, but the writer never finished the file.
+        stopped_by = Some("the file ends without a summary and footer (writer did not finish)".to_owned());
+    }
     Scanned { metadata, messages, stopped_by }
 }
 

@@ -121,6 +121,8 @@ struct Episode {
     /// Files of this episode written so far (1 = the first).
     files_started: u32,
     retry_at: Option<Instant>,
+    /// Failures in a row: the retry delay doubles with each, up to 64 × `retry_interval`.
+    failures_in_row: u32,
     /// Messages not written since the last error (logged when writing resumes or the episode ends).
     unwritten_since_error: u64,
     /// `.part` files abandoned after an error; recovered when the episode closes.
@@ -142,6 +144,8 @@ struct EpisodeFile {
     seq: u32,
     unflushed: u64,
     messages: u64,
+    /// A chunk of messages reached the file: the `.part` holds something worth recovering.
+    flushed_messages: bool,
 }
 
 impl std::fmt::Debug for EpisodeFile {
@@ -319,6 +323,18 @@ impl EpisodeFile {
     }
 }
 
+/// An error with its sources (the mcap crate's I/O error hides the OS error in its source).
+fn chain(e: &dyn std::error::Error) -> String {
+    let mut s = e.to_string();
+    let mut cur = e.source();
+    while let Some(c) = cur {
+        s.push_str(": ");
+        s.push_str(&c.to_string());
+        cur = c.source();
+    }
+    s
+}
+
 /// `20261212T081530Z` for a time in ns since the UNIX epoch.
 pub(crate) fn iso_basic(t_ns: TimeNs) -> String {
     let secs = i64::try_from(t_ns / 1_000_000_000).unwrap_or(i64::MAX);
@@ -462,16 +478,18 @@ impl Rec {
             Err(err) => {
                 ep.unwritten_since_error += 1;
                 self.shared.unwritten_msgs.fetch_add(1, Ordering::Relaxed);
-                self.fail_file("write", &err.to_string());
+                self.fail_file("write", &chain(&err));
             }
         }
     }
 
     /// Abandons the open file after an error: logs, counts, schedules a retry.
     fn fail_file(&mut self, op: &str, err: &str) {
-        let retry = self.s.retry_interval;
         let Some(ep) = self.episode.as_mut() else { return };
         self.shared.write_errors.fetch_add(1, Ordering::Relaxed);
+        let shift = ep.failures_in_row.min(6);
+        ep.failures_in_row = ep.failures_in_row.saturating_add(1);
+        let retry = self.s.retry_interval * (1u32 << shift);
         if let Some(f) = ep.file.take() {
             tracing::error!(
                 episode_id = ep.id,
@@ -482,9 +500,16 @@ impl Rec {
                 retry_s = retry.as_secs_f64(),
                 "episode recording failed: messages are being lost; alarms are not affected; will retry"
             );
-            ep.abandoned.push(f.part.clone());
+            let keep = f.flushed_messages;
+            let part = f.part.clone();
             // Dropping the mcap writer would call finish() on a broken stream; take the file out.
             drop(f.writer.into_inner());
+            if keep {
+                ep.abandoned.push(part);
+            } else if let Err(e) = std::fs::remove_file(&part) {
+                // It holds only metadata; its messages are still in the ring.
+                tracing::warn!(file = %part.display(), error = %e, "cannot remove a failed empty episode file");
+            }
         } else {
             tracing::error!(episode_id = ep.id, op, error = %err, retry_s = retry.as_secs_f64(),
                 "episode file cannot be opened: messages are being lost; alarms are not affected; will retry");
@@ -518,6 +543,7 @@ impl Rec {
             file: None,
             files_started: 0,
             retry_at: None,
+            failures_in_row: 0,
             unwritten_since_error: 0,
             abandoned: Vec::new(),
         });
@@ -579,7 +605,7 @@ impl Rec {
         }
         ep.file = Some(file);
         if let Err(err) = result {
-            self.fail_file("write", &err.to_string());
+            self.fail_file("write", &chain(&err));
             return;
         }
         self.flush(Instant::now());
@@ -592,11 +618,19 @@ impl Rec {
         if f.unflushed == 0 {
             return;
         }
-        let r = f.writer.flush().map_err(|e| e.to_string()).and_then(|()| {
+        let r = f.writer.flush().map_err(|e| chain(&e)).and_then(|()| {
             if fsync { f.sync.sync_data().map_err(|e| e.to_string()) } else { Ok(()) }
         });
         match r {
-            Ok(()) => f.unflushed = 0,
+            Ok(()) => {
+                f.unflushed = 0;
+                f.flushed_messages = true;
+                let written = self.shared.written_msgs.load(Ordering::Relaxed);
+                self.shared.flushed_msgs.store(written, Ordering::Relaxed);
+                if let Some(ep) = self.episode.as_mut() {
+                    ep.failures_in_row = 0;
+                }
+            }
             Err(e) => self.fail_file("flush", &e),
         }
     }
@@ -713,7 +747,7 @@ fn open_file(
         Compression::Lz4 => Some(mcap::Compression::Lz4),
         Compression::None => None,
     };
-    let mcap_err = |e: mcap::McapError| format!("{}: {e}", part.display());
+    let mcap_err = |e: mcap::McapError| format!("{}: {}", part.display(), chain(&e));
     let mut writer = mcap::WriteOptions::new()
         .compression(compression)
         .chunk_size(Some(s.chunk_size_bytes))
@@ -784,6 +818,7 @@ fn open_file(
         seq: 0,
         unflushed: 0,
         messages: 0,
+        flushed_messages: false,
     })
 }
 
@@ -794,7 +829,7 @@ fn finish_file(mut f: EpisodeFile) -> Result<PathBuf, (PathBuf, String)> {
     let err = |what: &str, e: &dyn std::fmt::Display| (part.clone(), format!("{what}: {e}"));
     if let Err(e) = f.writer.finish() {
         drop(f.writer.into_inner());
-        return Err(err("finish", &e));
+        return Err(err("finish", &chain(&e)));
     }
     let mut buffered = f.writer.into_inner();
     buffered.flush().map_err(|e| err("flush", &e))?;
