@@ -6,5 +6,8 @@
 
 pub mod alarm;
 pub mod config;
+pub mod demo;
 pub mod eat;
+pub mod io;
+pub mod service;
 pub mod types;

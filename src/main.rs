@@ -1,10 +1,12 @@
 //! The `railquake` command line: parses arguments, sets up logging, calls the library, maps errors to
 //! exit codes (0 ok, 2 bad usage or config, 1 runtime failure).
 
+use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use clap::{Parser, Subcommand};
+use anyhow::Context;
+use clap::{Args, Parser, Subcommand};
 use railquake::config::Config;
 
 #[derive(Debug, Parser)]
@@ -14,42 +16,147 @@ struct Cli {
     command: Command,
 }
 
+#[derive(Debug, Args)]
+struct ConfigArg {
+    /// Config file (default: the embedded config/railquake.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+}
+
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Run the daemon: subscribe <prefix>/accel and <prefix>/train, publish <prefix>/alarm and a
+    /// <prefix>/status heartbeat; stop on SIGINT/SIGTERM.
+    Run {
+        #[command(flatten)]
+        config: ConfigArg,
+    },
+    /// The whole loop on one machine: daemon, a built-in synthetic quake and a train at 350 km/h.
+    Demo {
+        #[command(flatten)]
+        config: ConfigArg,
+        /// Play the quake N times faster than real time.
+        #[arg(long, default_value_t = 1.0)]
+        speedup: f64,
+        /// The train's speed, km/h.
+        #[arg(long, default_value_t = 350.0)]
+        speed_kmh: f32,
+        /// Horizontal PGA of the synthetic quake, Gal.
+        #[arg(long, default_value_t = 80.0)]
+        pga_gal: f64,
+        /// Use this iceoryx2 service prefix instead of the config's (to run beside a daemon).
+        #[arg(long)]
+        prefix: Option<String>,
+        /// One JSON object per line.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Send an operator reset to a running daemon (releases alarms that have been quiet long enough).
+    Reset {
+        #[command(flatten)]
+        config: ConfigArg,
+    },
     /// Validate a config and print what it resolves to, with the EAT(V) table in use.
     CheckConfig {
-        /// Config file (default: the embedded config/railquake.toml).
-        #[arg(long)]
-        config: Option<PathBuf>,
+        #[command(flatten)]
+        config: ConfigArg,
         /// Print JSON.
         #[arg(long)]
         json: bool,
     },
 }
 
-fn load_config(path: Option<&PathBuf>) -> Result<Config, railquake::config::ConfigError> {
-    match path {
+/// An error with the exit code it maps to.
+struct Failure {
+    code: u8,
+    error: anyhow::Error,
+}
+
+impl<E: Into<anyhow::Error>> From<E> for Failure {
+    fn from(e: E) -> Self {
+        Failure { code: 1, error: e.into() }
+    }
+}
+
+fn usage(error: impl Into<anyhow::Error>) -> Failure {
+    Failure { code: 2, error: error.into() }
+}
+
+fn load_config(arg: &ConfigArg) -> Result<Config, Failure> {
+    match &arg.config {
         Some(p) => Config::from_file(p),
         None => Config::embedded_default(),
+    }
+    .map_err(usage)
+}
+
+fn init_tracing() {
+    use tracing_subscriber::{EnvFilter, fmt, prelude::*};
+    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info,iceoryx2_bb_loggers=error"));
+    tracing_subscriber::registry()
+        .with(filter)
+        .with(fmt::layer().with_writer(std::io::stderr).with_ansi(std::io::stderr().is_terminal()))
+        .init();
+}
+
+fn real_main(cli: Cli) -> Result<(), Failure> {
+    match cli.command {
+        Command::Run { config } => {
+            let cfg = load_config(&config)?;
+            let summary = railquake::service::run(cfg).context("daemon")?;
+            tracing::info!(
+                samples = summary.samples,
+                train_reports = summary.train_reports,
+                alarms = summary.alarms_published,
+                heartbeats = summary.heartbeats,
+                side_dropped = summary.side_dropped,
+                "stopped"
+            );
+            Ok(())
+        }
+        Command::Demo { config, speedup, speed_kmh, pga_gal, prefix, json } => {
+            let mut cfg = load_config(&config)?;
+            if let Some(p) = prefix {
+                cfg.iceoryx2.service_prefix = p;
+            }
+            let opts = railquake::demo::DemoOptions { speedup, speed_kmh, pga_gal, json };
+            let mut out = std::io::stdout().lock();
+            match railquake::demo::run(cfg, &opts, &mut out) {
+                Ok(alarms) if alarms.iter().any(|a| a.level == 0 && a.state == 1) => Ok(()),
+                Ok(_) => Err(Failure {
+                    code: 1,
+                    error: anyhow::anyhow!("the demo quake raised no brake alarm"),
+                }),
+                Err(railquake::demo::DemoError::Usage(m)) => Err(usage(anyhow::anyhow!(m))),
+                Err(e) => Err(e.into()),
+            }
+        }
+        Command::Reset { config } => {
+            let cfg = load_config(&config)?;
+            railquake::service::send_reset(&cfg.iceoryx2.service_prefix).context("sending reset")?;
+            println!("reset sent to {}/reset", cfg.iceoryx2.service_prefix);
+            Ok(())
+        }
+        Command::CheckConfig { config, json } => {
+            let cfg = load_config(&config)?;
+            if json {
+                println!("{}", cfg.to_json());
+            } else {
+                print!("{cfg}");
+            }
+            Ok(())
+        }
     }
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    match cli.command {
-        Command::CheckConfig { config, json } => match load_config(config.as_ref()) {
-            Ok(cfg) => {
-                if json {
-                    println!("{}", cfg.to_json());
-                } else {
-                    print!("{cfg}");
-                }
-                ExitCode::SUCCESS
-            }
-            Err(e) => {
-                eprintln!("railquake: {e}");
-                ExitCode::from(2)
-            }
-        },
+    init_tracing();
+    match real_main(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(f) => {
+            eprintln!("railquake: {:#}", f.error);
+            ExitCode::from(f.code)
+        }
     }
 }

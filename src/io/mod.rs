@@ -1,0 +1,7 @@
+//! Transports: translation between wire bytes and the plain types of [`crate::types`]. No decision
+//! logic lives here.
+//!
+//! **Architecture invariant:** only this module knows iceoryx2 and CAN.
+
+pub mod ice;
+pub mod payload;

@@ -1,0 +1,242 @@
+//! The iceoryx2 payloads of ABI v1 (DESIGN.md §4): `#[repr(C)]`, fixed size, with the exact type
+//! names that C, C++ and Python publishers use.
+//!
+//! **Stability:** field order, types and type names are the wire contract. Changing any of them is
+//! an ABI break (a new ABI version), never a refactoring.
+
+use iceoryx2::prelude::*;
+
+use crate::types::{self, AlarmState, Mode};
+
+/// One acceleration sample (`railquake/accel`). 32 bytes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("AccelSample")]
+pub struct AccelSample {
+    /// Sample time, ns since the UNIX epoch.
+    pub t_ns: u64,
+    /// Sensor id.
+    pub sensor_id: u32,
+    /// Per-sensor sequence number (wraps at 2³²).
+    pub seq: u32,
+    /// `[x, y, z]` in Gal, track frame.
+    pub accel_gal: [f32; 3],
+    /// Status bits: 0 saturated, 1 self-test failed, 2 clock not synchronised.
+    pub status: u32,
+}
+
+/// One train report (`railquake/train`). 32 bytes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("TrainReport")]
+pub struct TrainReport {
+    /// Report time, ns since the UNIX epoch.
+    pub t_ns: u64,
+    /// Position along the line, m.
+    pub position_m: f64,
+    /// Train id (0 is reserved for the section alarm).
+    pub train_id: u32,
+    /// Speed, km/h.
+    pub speed_kmh: f32,
+    /// Flags: 0 in zone, 1 direction (0 up, 1 down), 2 left zone.
+    pub flags: u32,
+    /// Zero.
+    pub reserved: u32,
+}
+
+/// A brake-alarm change (`railquake/alarm`). 56 bytes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("BrakeAlarm")]
+pub struct BrakeAlarm {
+    /// When the alarm was published, ns since the UNIX epoch.
+    pub t_ns: u64,
+    /// Timestamp of the sample that caused it.
+    pub sample_t_ns: u64,
+    /// Episode id.
+    pub episode_id: u64,
+    /// Train id, 0 for the section alarm.
+    pub train_id: u32,
+    /// Sensor whose sample decided the vote (0 if none, e.g. fail-safe).
+    pub sensor_id: u32,
+    /// 0 brake alarm (EAT), 1.. extra levels.
+    pub level: u32,
+    /// 1 raised, 0 cleared.
+    pub state: u32,
+    /// Voted PGA metric, Gal.
+    pub pga_gal: f32,
+    /// Threshold that applied, Gal.
+    pub threshold_gal: f32,
+    /// Speed used for the threshold, km/h.
+    pub speed_kmh: f32,
+    /// Cause: 0 exceedance, 1 inherited from the section alarm, 2 all sensors failed, 3 released,
+    /// 4 train left the zone.
+    pub reserved: u32,
+}
+
+/// The heartbeat (`railquake/status`), at least once a second. 72 bytes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("Status")]
+pub struct Status {
+    /// When, ns since the UNIX epoch.
+    pub t_ns: u64,
+    /// Hash of the validated config.
+    pub config_hash: u64,
+    /// Hash of the EAT table in use.
+    pub eat_hash: u64,
+    /// Samples rejected or dropped so far.
+    pub rejected_samples: u64,
+    /// Sequence gaps so far.
+    pub sequence_gaps: u64,
+    /// 0 normal, 1 degraded, 2 failed, 3 stopping (the last heartbeat before shutdown).
+    pub mode: u32,
+    /// Healthy (voting) sensors.
+    pub healthy_sensors: u32,
+    /// Configured sensors.
+    pub configured_sensors: u32,
+    /// Effective k of the vote.
+    pub vote_k: u32,
+    /// Effective n of the vote.
+    pub vote_n: u32,
+    /// Alarms latched.
+    pub active_alarms: u32,
+    /// Trains known in the zone.
+    pub trains_in_zone: u32,
+    /// Heartbeat counter (wraps).
+    pub counter: u32,
+}
+
+/// Mode value of the last heartbeat sent on shutdown.
+pub const MODE_STOPPING: u32 = 3;
+
+impl From<AccelSample> for types::AccelSample {
+    fn from(p: AccelSample) -> Self {
+        types::AccelSample {
+            t_ns: p.t_ns,
+            sensor_id: p.sensor_id,
+            seq: p.seq,
+            accel_gal: p.accel_gal,
+            status: p.status,
+        }
+    }
+}
+
+impl From<types::AccelSample> for AccelSample {
+    fn from(s: types::AccelSample) -> Self {
+        AccelSample { t_ns: s.t_ns, sensor_id: s.sensor_id, seq: s.seq, accel_gal: s.accel_gal, status: s.status }
+    }
+}
+
+impl From<TrainReport> for types::TrainReport {
+    fn from(p: TrainReport) -> Self {
+        types::TrainReport {
+            t_ns: p.t_ns,
+            position_m: p.position_m,
+            train_id: p.train_id,
+            speed_kmh: p.speed_kmh,
+            flags: p.flags,
+        }
+    }
+}
+
+impl From<types::TrainReport> for TrainReport {
+    fn from(r: types::TrainReport) -> Self {
+        TrainReport {
+            t_ns: r.t_ns,
+            position_m: r.position_m,
+            train_id: r.train_id,
+            speed_kmh: r.speed_kmh,
+            flags: r.flags,
+            reserved: 0,
+        }
+    }
+}
+
+impl BrakeAlarm {
+    /// The wire form of an engine alarm, with its cause code.
+    pub fn from_alarm(a: &types::BrakeAlarm, cause_code: u32) -> BrakeAlarm {
+        BrakeAlarm {
+            t_ns: a.t_ns,
+            sample_t_ns: a.sample_t_ns,
+            episode_id: a.episode_id,
+            train_id: a.train_id,
+            sensor_id: a.sensor_id,
+            level: a.level,
+            state: a.state as u32,
+            pga_gal: a.pga_gal,
+            threshold_gal: a.threshold_gal,
+            speed_kmh: a.speed_kmh,
+            reserved: cause_code,
+        }
+    }
+
+    /// Back to the plain type (state values other than 1 read as cleared).
+    pub fn to_alarm(&self) -> types::BrakeAlarm {
+        types::BrakeAlarm {
+            t_ns: self.t_ns,
+            sample_t_ns: self.sample_t_ns,
+            episode_id: self.episode_id,
+            train_id: self.train_id,
+            sensor_id: self.sensor_id,
+            level: self.level,
+            state: if self.state == 1 { AlarmState::Raised } else { AlarmState::Cleared },
+            pga_gal: self.pga_gal,
+            threshold_gal: self.threshold_gal,
+            speed_kmh: self.speed_kmh,
+        }
+    }
+}
+
+impl Status {
+    /// The wire form of an engine status.
+    pub fn from_status(s: &types::Status, counter: u32) -> Status {
+        Status {
+            t_ns: s.t_ns,
+            config_hash: s.config_hash,
+            eat_hash: s.eat_hash,
+            rejected_samples: s.rejected_samples,
+            sequence_gaps: s.sequence_gaps,
+            mode: match s.mode {
+                Mode::Normal => 0,
+                Mode::Degraded => 1,
+                Mode::Failed => 2,
+            },
+            healthy_sensors: s.healthy_sensors,
+            configured_sensors: s.configured_sensors,
+            vote_k: s.vote_k,
+            vote_n: s.vote_n,
+            active_alarms: s.active_alarms,
+            trains_in_zone: s.trains_in_zone,
+            counter,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::mem::{align_of, offset_of, size_of};
+
+    /// The layouts third-party publishers rely on (README, "Payload layouts").
+    #[test]
+    fn abi_v1_layouts() {
+        assert_eq!((size_of::<AccelSample>(), align_of::<AccelSample>()), (32, 8));
+        assert_eq!(offset_of!(AccelSample, sensor_id), 8);
+        assert_eq!(offset_of!(AccelSample, seq), 12);
+        assert_eq!(offset_of!(AccelSample, accel_gal), 16);
+        assert_eq!(offset_of!(AccelSample, status), 28);
+        assert_eq!(size_of::<TrainReport>(), 32);
+        assert_eq!(offset_of!(TrainReport, position_m), 8);
+        assert_eq!(offset_of!(TrainReport, train_id), 16);
+        assert_eq!(offset_of!(TrainReport, speed_kmh), 20);
+        assert_eq!(offset_of!(TrainReport, flags), 24);
+        assert_eq!(size_of::<BrakeAlarm>(), 56);
+        assert_eq!(offset_of!(BrakeAlarm, train_id), 24);
+        assert_eq!(offset_of!(BrakeAlarm, pga_gal), 40);
+        assert_eq!(offset_of!(BrakeAlarm, reserved), 52);
+        assert_eq!(size_of::<Status>(), 72);
+        assert_eq!(offset_of!(Status, mode), 40);
+        assert_eq!(offset_of!(Status, counter), 68);
+    }
+}
