@@ -74,6 +74,9 @@ pub enum HealthKind {
     ClockUnsynced,
     /// The sensor's self-test failed.
     SelfTestFailed,
+    /// Many old or duplicate samples in a row: the sensor restarted; its sequence and clock are
+    /// taken afresh (value: the new sequence number).
+    Resync,
 }
 
 /// A non-sensor warning.

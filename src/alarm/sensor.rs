@@ -113,6 +113,8 @@ pub(super) struct SensorState {
     flat_since_ns: Option<TimeNs>,
     fault: Option<FaultKind>,
     rejects: u32,
+    /// Consecutive samples dropped as old or duplicate; enough of them mean the sensor restarted.
+    stale_seq_run: u32,
     good_run: u32,
     saturated: bool,
     unsynced: bool,
@@ -151,6 +153,7 @@ impl SensorState {
             flat_since_ns: None,
             fault: None,
             rejects: 0,
+            stale_seq_run: 0,
             good_run: 0,
             saturated: false,
             unsynced: false,
@@ -203,6 +206,9 @@ impl SensorState {
             for f in &mut self.highpass {
                 f.reset();
             }
+            // A sensor that comes back may have restarted its sequence and clock.
+            self.last_seq = None;
+            self.last_t_ns = None;
             if let Some(lp) = &mut self.lowpass {
                 lp.iter_mut().for_each(LowPass::reset);
             }
@@ -226,14 +232,24 @@ impl SensorState {
             self.reject(ev);
             return out;
         }
+        if self.stale_seq_run >= self.faulty_after_rejects {
+            // As many old-looking samples in a row as make a sensor faulty: the sensor restarted
+            // (sequence and clock from zero). Take this sample as the new baseline.
+            ev.push(HealthKind::Resync, f64::from(s.seq));
+            self.last_seq = None;
+            self.last_t_ns = None;
+            self.stale_seq_run = 0;
+        }
         if let Some(last) = self.last_seq {
             let d = s.seq.wrapping_sub(last);
             if d == 0 {
                 ev.push(HealthKind::DuplicateSeq, f64::from(s.seq));
+                self.stale_seq_run += 1;
                 return out;
             }
             if d >= 1 << 31 {
                 ev.push(HealthKind::OutOfOrderSeq, f64::from(s.seq));
+                self.stale_seq_run += 1;
                 return out;
             }
             if d > 1 {
@@ -243,6 +259,7 @@ impl SensorState {
         if let Some(last_t) = self.last_t_ns {
             if s.t_ns <= last_t {
                 ev.push(HealthKind::OutOfOrderTime, (last_t - s.t_ns) as f64 / 1e9);
+                self.stale_seq_run += 1;
                 return out;
             }
             let jump = s.t_ns - last_t;
@@ -252,6 +269,7 @@ impl SensorState {
         }
         self.last_seq = Some(s.seq);
         self.last_t_ns = Some(s.t_ns);
+        self.stale_seq_run = 0;
         self.last_rx_ns = now;
 
         let saturated = s.status & sample_status::SATURATED != 0;

@@ -461,6 +461,7 @@ fn duplicates_and_out_of_order_are_counted_not_double_voted() {
     }
     assert!(!raised);
     let c = e.counters();
+    // Two stale samples per step never reach faulty_after_rejects = 5 in a row: no resync.
     assert_eq!(c.rejected, 300 + 297, "duplicates and out-of-order samples are counted");
     assert_eq!(c.samples, 900);
 }
@@ -479,6 +480,27 @@ fn sequence_gaps_are_counted() {
     assert_eq!(c.gaps, 1);
     assert_eq!(c.missing, 2);
     assert_eq!(c.rejected, 2);
+}
+
+#[test]
+fn restarted_sensor_is_resynchronised() {
+    // A sensor reboots: sequence and clock restart below the last values. After
+    // faulty_after_rejects (5) dropped samples in a row its new sequence is accepted.
+    let cfg = one_sensor(&[]);
+    let mut e = Engine::new(&cfg, T0, 1);
+    let mut accepted = 0;
+    for i in 0..100u32 {
+        let seq = if i < 50 { 1000 + i } else { i - 50 };
+        let t = ns(f64::from(i) / 100.0);
+        let t_sample = if i < 50 { t } else { t - 10_000_000_000 };
+        let o = e.handle_sample(t, &AccelSample { t_ns: t_sample, sensor_id: 1, seq, accel_gal: [0.1 * (i % 5) as f32, 0.0, 0.0], status: 0 });
+        accepted += u32::from(o.accepted);
+    }
+    assert_eq!(accepted, 100 - 5);
+    let resyncs = std::iter::from_fn(|| e.poll_action())
+        .filter(|a| matches!(a, Action::Health { kind: HealthKind::Resync, .. }))
+        .count();
+    assert_eq!(resyncs, 1);
 }
 
 #[test]
