@@ -1,0 +1,57 @@
+//! A client no one here wrote: the official iceoryx2 Python binding publishes into a running
+//! `railquake run`, and the alarms it receives are checked (DESIGN.md §7, step 3).
+
+mod common;
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use railquake::io::ice::Client;
+
+#[test]
+fn python_iceoryx2_client_gets_the_brake_alarm() {
+    let python = common::venv_python();
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = common::unique_prefix("py");
+    let cfg = common::write_config(dir.path(), &prefix, common::ONE_SENSOR);
+    let mut daemon = Command::new(env!("CARGO_BIN_EXE_railquake"))
+        .args(["run", "--config"])
+        .arg(&cfg)
+        .current_dir(dir.path())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Ready when the first heartbeat arrives.
+    let probe = Client::connect("rqtest-pyprobe", &prefix).unwrap();
+    let t0 = Instant::now();
+    while probe.status.receive().unwrap().is_none() {
+        probe.status.wait(Duration::from_millis(50));
+        assert!(t0.elapsed() < Duration::from_secs(20), "daemon did not start");
+    }
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/python/iceoryx2_client.py");
+    let out = Command::new(&python).arg(script).arg(&prefix).output().unwrap();
+    unsafe { libc::kill(daemon.id() as i32, libc::SIGTERM) };
+    let status = daemon.wait().unwrap();
+    assert!(out.status.success(), "python client failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(status.success());
+    let alarms: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let brake: Vec<_> =
+        alarms.iter().filter(|a| a["level"] == 0 && a["state"] == 1 && a["train_id"] == 42).collect();
+    assert_eq!(brake.len(), 1, "{alarms:?}");
+    // When the client stops publishing, its only sensor goes stale and the daemon latches the
+    // fail-safe section alarm (cause code 2 in `reserved`) — never silence.
+    assert!(
+        alarms.iter().all(|a| a["train_id"] == 42 || (a["train_id"] == 0 && a["reserved"] == 2)),
+        "{alarms:?}"
+    );
+    let a = brake[0];
+    assert_eq!(a["train_id"], 42);
+    assert_eq!(a["sensor_id"], 1);
+    assert_eq!(a["threshold_gal"], 36.0, "EAT(350 km/h) = 92 − 0.16·350");
+    assert!(a["pga_gal"].as_f64().unwrap() >= 36.0);
+    assert!(a["t_ns"].as_u64().unwrap() >= a["sample_t_ns"].as_u64().unwrap());
+    assert_eq!(a["speed_kmh"], 350.0);
+}
