@@ -389,7 +389,11 @@ impl Config {
 
 impl fmt::Display for Config {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        writeln!(f, "config        {} (hash {:016x})", self.source_name, self.config_hash)?;
+        writeln!(
+            f,
+            "config        {} (hash {:016x})",
+            self.source_name, self.config_hash
+        )?;
         writeln!(f, "site          {}", self.site_name)?;
         writeln!(
             f,
@@ -420,7 +424,11 @@ impl fmt::Display for Config {
             "latch         release after {} s quiet below {} x threshold, {}",
             self.alarm.release_after_s,
             self.alarm.hysteresis_fraction,
-            if self.alarm.auto_reset { "automatic reset" } else { "operator reset" }
+            if self.alarm.auto_reset {
+                "automatic reset"
+            } else {
+                "operator reset"
+            }
         )?;
         for (i, l) in self.alarm.levels.iter().enumerate() {
             let rule = match l.threshold {
@@ -597,7 +605,11 @@ impl Validator<'_> {
     ) -> Result<f64, ConfigError> {
         let below = if lo_open { value <= lo } else { value < lo };
         if !value.is_finite() || below || value > hi {
-            let lo_txt = if lo_open { format!("> {lo}") } else { format!(">= {lo}") };
+            let lo_txt = if lo_open {
+                format!("> {lo}")
+            } else {
+                format!(">= {lo}")
+            };
             return Err(self.err(
                 path,
                 format!("is {value}; expected a number {lo_txt} and <= {hi} {unit}"),
@@ -608,7 +620,10 @@ impl Validator<'_> {
 
     fn count(&self, path: &[Seg<'_>], value: i64, lo: i64, hi: i64) -> Result<u32, ConfigError> {
         if value < lo || value > hi {
-            return Err(self.err(path, format!("is {value}; expected an integer in {lo}..={hi}")));
+            return Err(self.err(
+                path,
+                format!("is {value}; expected an integer in {lo}..={hi}"),
+            ));
         }
         u32::try_from(value).map_err(|_| self.err(path, format!("is {value}; out of range")))
     }
@@ -650,8 +665,14 @@ impl Validator<'_> {
                 ));
             }
         };
-        let highpass_hz =
-            self.range(&[Key("alarm"), Key("highpass_hz")], a.highpass_hz, 0.0, true, 5.0, "Hz")?;
+        let highpass_hz = self.range(
+            &[Key("alarm"), Key("highpass_hz")],
+            a.highpass_hz,
+            0.0,
+            true,
+            5.0,
+            "Hz",
+        )?;
         let lowpass_hz = match a.lowpass_hz {
             Some(hz) => Some(self.range(
                 &[Key("alarm"), Key("lowpass_hz")],
@@ -694,7 +715,10 @@ impl Validator<'_> {
                     ));
                 }
             };
-            levels.push(LevelConfig { name: l.name.clone(), threshold });
+            levels.push(LevelConfig {
+                name: l.name.clone(),
+                threshold,
+            });
         }
         let alarm = AlarmConfig {
             metric,
@@ -755,7 +779,10 @@ impl Validator<'_> {
             if let Some(j) = sensors.iter().position(|o| o.id == id) {
                 return Err(self.err(
                     &[Key("sensor"), Index(i), Key("id")],
-                    format!("is {id}, already used by sensor[{}]; ids must be unique", j + 1),
+                    format!(
+                        "is {id}, already used by sensor[{}]; ids must be unique",
+                        j + 1
+                    ),
                 ));
             }
             let rate_hz = self.range(
@@ -766,7 +793,11 @@ impl Validator<'_> {
                 10_000.0,
                 "Hz",
             )?;
-            sensors.push(SensorConfig { id, name: s.name.clone(), rate_hz });
+            sensors.push(SensorConfig {
+                id,
+                name: s.name.clone(),
+                rate_hz,
+            });
         }
         let n = i64::try_from(sensors.len()).unwrap_or(i64::MAX);
         if raw.vote.k < 1 || raw.vote.k > n {
@@ -828,7 +859,10 @@ impl Validator<'_> {
 
         let r = &raw.record;
         if r.dir.trim().is_empty() {
-            return Err(self.err(&[Key("record"), Key("dir")], "is empty; expected a directory"));
+            return Err(self.err(
+                &[Key("record"), Key("dir")],
+                "is empty; expected a directory",
+            ));
         }
         let record = RecordConfig {
             dir: PathBuf::from(&r.dir),
@@ -840,8 +874,22 @@ impl Validator<'_> {
                 1000.0,
                 "Gal",
             )?,
-            pre_s: self.range(&[Key("record"), Key("pre_s")], r.pre_s, 0.0, false, 600.0, "s")?,
-            post_s: self.range(&[Key("record"), Key("post_s")], r.post_s, 0.0, false, 3600.0, "s")?,
+            pre_s: self.range(
+                &[Key("record"), Key("pre_s")],
+                r.pre_s,
+                0.0,
+                false,
+                600.0,
+                "s",
+            )?,
+            post_s: self.range(
+                &[Key("record"), Key("post_s")],
+                r.post_s,
+                0.0,
+                false,
+                3600.0,
+                "s",
+            )?,
         };
 
         let x = &raw.iceoryx2;
@@ -978,25 +1026,67 @@ mod tests {
     #[test]
     fn bad_configs_name_file_line_and_key() {
         let cases: &[(&str, &str, &str, &str)] = &[
-            ("line_max_speed_kmh = 350.0", "line_max_speed_kmh = -5.0", "line_max_speed_kmh", "expected a number > 0"),
+            (
+                "line_max_speed_kmh = 350.0",
+                "line_max_speed_kmh = -5.0",
+                "line_max_speed_kmh",
+                "expected a number > 0",
+            ),
             ("k = 2", "k = 4", "k = 4", "1 <= k <= n"),
-            ("release_after_s = 30.0", "release_after_ms = 30.0", "release_after_ms", "wrong unit? this key is `release_after_s`, in seconds"),
-            ("metric = \"horizontal\"", "metric = \"vertical\"", "metric =", "expected one of"),
-            ("poll_interval_ms = 1.0", "poll_interval_ms = 5.0", "poll_interval_ms", "at most 1 ms"),
-            ("source = \"paper\"", "source = \"guess\"", "source = \"guess\"", "expected \"paper\""),
-            ("rate_hz = 100.0\n\n[[sensor]]\nid = 2", "rate_hz = 0.0\n\n[[sensor]]\nid = 2", "rate_hz = 0.0", "sensor[1].rate_hz"),
-            ("id = 3", "id = 2", "id = 2\nname = \"pier P6", "already used"),
+            (
+                "release_after_s = 30.0",
+                "release_after_ms = 30.0",
+                "release_after_ms",
+                "wrong unit? this key is `release_after_s`, in seconds",
+            ),
+            (
+                "metric = \"horizontal\"",
+                "metric = \"vertical\"",
+                "metric =",
+                "expected one of",
+            ),
+            (
+                "poll_interval_ms = 1.0",
+                "poll_interval_ms = 5.0",
+                "poll_interval_ms",
+                "at most 1 ms",
+            ),
+            (
+                "source = \"paper\"",
+                "source = \"guess\"",
+                "source = \"guess\"",
+                "expected \"paper\"",
+            ),
+            (
+                "rate_hz = 100.0\n\n[[sensor]]\nid = 2",
+                "rate_hz = 0.0\n\n[[sensor]]\nid = 2",
+                "rate_hz = 0.0",
+                "sensor[1].rate_hz",
+            ),
+            (
+                "id = 3",
+                "id = 2",
+                "id = 2\nname = \"pier P6",
+                "already used",
+            ),
         ];
         for (from, to, line_needle, phrase) in cases {
             let text = with(from, to);
-            let err = Config::from_toml(&text, "test.toml").unwrap_err().to_string();
+            let err = Config::from_toml(&text, "test.toml")
+                .unwrap_err()
+                .to_string();
             let line = line_of(&text, line_needle.lines().next().unwrap());
             let line = if line_needle.contains('\n') {
-                text.find(line_needle).map(|o| text[..o].matches('\n').count() + 1).unwrap()
+                text.find(line_needle)
+                    .map(|o| text[..o].matches('\n').count() + 1)
+                    .unwrap()
             } else {
                 line
             };
-            assert!(err.starts_with(&format!("test.toml:{line}:")), "{err} (want line {line})");
+            assert!(
+                err.starts_with(&format!("test.toml:{line}:")),
+                "{err} (want line {line})"
+            );
             assert!(err.contains(phrase), "{err} (want {phrase:?})");
         }
     }
@@ -1011,7 +1101,9 @@ mod tests {
                     part.to_owned()
                 } else {
                     // Drop the sensor table body up to the next section header.
-                    part.find("\n[").map(|o| part[o..].to_owned()).unwrap_or_default()
+                    part.find("\n[")
+                        .map(|o| part[o..].to_owned())
+                        .unwrap_or_default()
                 }
             })
             .collect();

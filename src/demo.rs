@@ -46,7 +46,12 @@ pub struct DemoOptions {
 
 impl Default for DemoOptions {
     fn default() -> Self {
-        DemoOptions { speedup: 1.0, speed_kmh: 350.0, pga_gal: 80.0, json: false }
+        DemoOptions {
+            speedup: 1.0,
+            speed_kmh: 350.0,
+            pga_gal: 80.0,
+            json: false,
+        }
     }
 }
 
@@ -100,7 +105,10 @@ pub fn synthetic_quake(sensors: usize, pga_gal: f64) -> Vec<Vec<[f32; 3]>> {
                 a
             })
             .collect();
-        let peak_h = raw.iter().map(|a| (a[0] * a[0] + a[1] * a[1]).sqrt()).fold(0.0, f64::max);
+        let peak_h = raw
+            .iter()
+            .map(|a| (a[0] * a[0] + a[1] * a[1]).sqrt())
+            .fold(0.0, f64::max);
         let scale = if peak_h > 0.0 { pga_gal / peak_h } else { 0.0 };
         let mut noise = ChaCha8Rng::seed_from_u64(0xA11CE + s as u64);
         out.push(
@@ -119,7 +127,12 @@ pub fn synthetic_quake(sensors: usize, pga_gal: f64) -> Vec<Vec<[f32; 3]>> {
     out
 }
 
-fn emit(out: &mut dyn Write, json: bool, value: serde_json::Value, text: String) -> std::io::Result<()> {
+fn emit(
+    out: &mut dyn Write,
+    json: bool,
+    value: serde_json::Value,
+    text: String,
+) -> std::io::Result<()> {
     if json {
         writeln!(out, "{value}")
     } else {
@@ -129,9 +142,16 @@ fn emit(out: &mut dyn Write, json: bool, value: serde_json::Value, text: String)
 
 /// Runs the demo with `cfg` (its sensors and prefix are used) and writes the timeline to `out`.
 /// Returns the alarms received.
-pub fn run(cfg: Config, opts: &DemoOptions, out: &mut dyn Write) -> Result<Vec<BrakeAlarm>, DemoError> {
+pub fn run(
+    cfg: Config,
+    opts: &DemoOptions,
+    out: &mut dyn Write,
+) -> Result<Vec<BrakeAlarm>, DemoError> {
     if !(opts.speedup.is_finite() && opts.speedup > 0.0 && opts.speedup <= 1000.0) {
-        return Err(DemoError::Usage(format!("--speedup is {}; expected 0 < N <= 1000", opts.speedup)));
+        return Err(DemoError::Usage(format!(
+            "--speedup is {}; expected 0 < N <= 1000",
+            opts.speedup
+        )));
     }
     let prefix = cfg.iceoryx2.service_prefix.clone();
     let sensor_ids: Vec<u32> = cfg.sensors.iter().map(|s| s.id).collect();
@@ -161,20 +181,22 @@ pub fn run(cfg: Config, opts: &DemoOptions, out: &mut dyn Write) -> Result<Vec<B
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let receiver = {
         let (prefix, stop) = (prefix.clone(), std::sync::Arc::clone(&stop));
-        std::thread::Builder::new().name("demo-alarms".into()).spawn(move || -> Result<u64, IceError> {
-            let client = Client::connect("railquake-demo-alarms", &prefix)?;
-            let mut heartbeats = 0u64;
-            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-                client.alarm.wait(Duration::from_millis(10));
-                while let Some(a) = client.alarm.receive()? {
-                    let _ = alarm_tx.send((a, clock.now_ns()));
+        std::thread::Builder::new()
+            .name("demo-alarms".into())
+            .spawn(move || -> Result<u64, IceError> {
+                let client = Client::connect("railquake-demo-alarms", &prefix)?;
+                let mut heartbeats = 0u64;
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    client.alarm.wait(Duration::from_millis(10));
+                    while let Some(a) = client.alarm.receive()? {
+                        let _ = alarm_tx.send((a, clock.now_ns()));
+                    }
+                    while client.status.receive()?.is_some() {
+                        heartbeats += 1;
+                    }
                 }
-                while client.status.receive()?.is_some() {
-                    heartbeats += 1;
-                }
-            }
-            Ok(heartbeats)
-        })?
+                Ok(heartbeats)
+            })?
     };
     let dt_wall = Duration::from_secs_f64(1.0 / DEMO_RATE_HZ / opts.speedup);
     let wall0 = Instant::now();
@@ -240,11 +262,21 @@ pub fn run(cfg: Config, opts: &DemoOptions, out: &mut dyn Write) -> Result<Vec<B
     Ok(alarms)
 }
 
-fn report_alarm(out: &mut dyn Write, json: bool, a: &BrakeAlarm, rx_ns: u64, t_rel_s: f64) -> std::io::Result<()> {
+fn report_alarm(
+    out: &mut dyn Write,
+    json: bool,
+    a: &BrakeAlarm,
+    rx_ns: u64,
+    t_rel_s: f64,
+) -> std::io::Result<()> {
     let latency_us = a.t_ns.saturating_sub(a.sample_t_ns) as f64 / 1e3;
     let delivered_us = rx_ns.saturating_sub(a.sample_t_ns) as f64 / 1e3;
     let state = if a.state == 1 { "raised" } else { "cleared" };
-    let what = if a.level == 0 { "BRAKE ALARM" } else { "warning level" };
+    let what = if a.level == 0 {
+        "BRAKE ALARM"
+    } else {
+        "warning level"
+    };
     emit(
         out,
         json,

@@ -98,17 +98,28 @@ impl EatTable {
         }
         let mut out = Vec::with_capacity(points.len());
         for (index, &(speed_kmh, eat_gal)) in points.iter().enumerate() {
-            let bad = |reason| EatError::Point { index, speed_kmh, eat_gal, reason };
+            let bad = |reason| EatError::Point {
+                index,
+                speed_kmh,
+                eat_gal,
+                reason,
+            };
             if !speed_kmh.is_finite() || speed_kmh < 0.0 {
-                return Err(bad("has a negative or non-finite speed; expected >= 0 km/h"));
+                return Err(bad(
+                    "has a negative or non-finite speed; expected >= 0 km/h",
+                ));
             }
             if !eat_gal.is_finite() || eat_gal <= 0.0 {
-                return Err(bad("has a non-positive or non-finite threshold; expected > 0 Gal"));
+                return Err(bad(
+                    "has a non-positive or non-finite threshold; expected > 0 Gal",
+                ));
             }
             if let Some(prev) = out.last() {
                 let prev: &EatPoint = prev;
                 if speed_kmh <= prev.speed_kmh {
-                    return Err(bad("does not follow the previous point in speed; speeds must rise"));
+                    return Err(bad(
+                        "does not follow the previous point in speed; speeds must rise",
+                    ));
                 }
                 if eat_gal > prev.eat_gal {
                     return Err(bad(
@@ -119,7 +130,11 @@ impl EatTable {
             out.push(EatPoint { speed_kmh, eat_gal });
         }
         let content_hash = Self::hash_points(&out, provenance.source);
-        Ok(EatTable { points: out, provenance, content_hash })
+        Ok(EatTable {
+            points: out,
+            provenance,
+            content_hash,
+        })
     }
 
     /// Eq. 4.1 of Guo et al. (15WCEE 2012): 60 Gal for V ≤ 200 km/h, 92 − 0.16·V for
@@ -151,14 +166,21 @@ impl EatTable {
     }
 
     fn flat_fallback() -> EatTable {
-        let points = vec![EatPoint { speed_kmh: 0.0, eat_gal: 28.0 }];
+        let points = vec![EatPoint {
+            speed_kmh: 0.0,
+            eat_gal: 28.0,
+        }];
         let provenance = Provenance {
             source: EatSource::Paper,
             description: "fallback: 28 Gal flat".to_owned(),
             cache_key: None,
         };
         let content_hash = Self::hash_points(&points, provenance.source);
-        EatTable { points, provenance, content_hash }
+        EatTable {
+            points,
+            provenance,
+            content_hash,
+        }
     }
 
     fn hash_points(points: &[EatPoint], source: EatSource) -> u64 {
@@ -177,13 +199,24 @@ impl EatTable {
         let pts = &self.points;
         let (first, last) = match (pts.first(), pts.last()) {
             (Some(f), Some(l)) => (f, l),
-            _ => return Lookup { eat_gal: 0.0, above_range: true },
+            _ => {
+                return Lookup {
+                    eat_gal: 0.0,
+                    above_range: true,
+                };
+            }
         };
         if speed_kmh.is_nan() || speed_kmh > last.speed_kmh {
-            return Lookup { eat_gal: last.eat_gal, above_range: true };
+            return Lookup {
+                eat_gal: last.eat_gal,
+                above_range: true,
+            };
         }
         if speed_kmh <= first.speed_kmh {
-            return Lookup { eat_gal: first.eat_gal, above_range: false };
+            return Lookup {
+                eat_gal: first.eat_gal,
+                above_range: false,
+            };
         }
         for w in pts.windows(2) {
             let (a, b) = (w[0], w[1]);
@@ -191,10 +224,16 @@ impl EatTable {
                 let f = (speed_kmh - a.speed_kmh) / (b.speed_kmh - a.speed_kmh);
                 // Clamp guards against rounding above the segment's higher end.
                 let v = a.eat_gal + f * (b.eat_gal - a.eat_gal);
-                return Lookup { eat_gal: v.clamp(b.eat_gal, a.eat_gal), above_range: false };
+                return Lookup {
+                    eat_gal: v.clamp(b.eat_gal, a.eat_gal),
+                    above_range: false,
+                };
             }
         }
-        Lookup { eat_gal: last.eat_gal, above_range: false }
+        Lookup {
+            eat_gal: last.eat_gal,
+            above_range: false,
+        }
     }
 
     /// The table's points.
@@ -224,7 +263,10 @@ impl EatTable {
         let n = (max / step_kmh).round() as usize;
         for i in 0..=n {
             let v = (i as f64 * step_kmh).min(max);
-            out.push(EatPoint { speed_kmh: v, eat_gal: self.lookup(v).eat_gal });
+            out.push(EatPoint {
+                speed_kmh: v,
+                eat_gal: self.lookup(v).eat_gal,
+            });
         }
         out
     }
@@ -250,7 +292,11 @@ impl fmt::Display for EatTable {
             "EAT(V)        source {} (hash {:016x}){}",
             self.provenance.source.as_str(),
             self.content_hash,
-            self.provenance.cache_key.as_ref().map(|k| format!(", cache key {k}")).unwrap_or_default()
+            self.provenance
+                .cache_key
+                .as_ref()
+                .map(|k| format!(", cache key {k}"))
+                .unwrap_or_default()
         )?;
         writeln!(f, "              {}", self.provenance.description)?;
         writeln!(f, "   speed km/h   EAT Gal")?;
@@ -274,7 +320,11 @@ mod tests {
             let v = f64::from(v);
             let want = if v <= 200.0 { 60.0 } else { 92.0 - 0.16 * v };
             let got = t.lookup(v);
-            assert!((got.eat_gal - want).abs() < 1e-9, "{v}: {} vs {want}", got.eat_gal);
+            assert!(
+                (got.eat_gal - want).abs() < 1e-9,
+                "{v}: {} vs {want}",
+                got.eat_gal
+            );
             assert!(!got.above_range);
         }
         assert!((t.lookup(350.0).eat_gal - 36.0).abs() < 1e-9);
@@ -298,7 +348,10 @@ mod tests {
             EatTable::from_config_points(&[(100.0, 40.0), (50.0, 30.0)]),
             Err(EatError::Point { index: 1, .. })
         ));
-        assert!(matches!(EatTable::from_config_points(&[]), Err(EatError::Empty)));
+        assert!(matches!(
+            EatTable::from_config_points(&[]),
+            Err(EatError::Empty)
+        ));
         assert!(EatTable::from_config_points(&[(0.0, f64::NAN)]).is_err());
     }
 

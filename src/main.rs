@@ -10,7 +10,11 @@ use clap::{Args, Parser, Subcommand};
 use railquake::config::Config;
 
 #[derive(Debug, Parser)]
-#[command(name = "railquake", version, about = "Wayside earthquake alarm daemon for high-speed railways")]
+#[command(
+    name = "railquake",
+    version,
+    about = "Wayside earthquake alarm daemon for high-speed railways"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -74,12 +78,18 @@ struct Failure {
 
 impl<E: Into<anyhow::Error>> From<E> for Failure {
     fn from(e: E) -> Self {
-        Failure { code: 1, error: e.into() }
+        Failure {
+            code: 1,
+            error: e.into(),
+        }
     }
 }
 
 fn usage(error: impl Into<anyhow::Error>) -> Failure {
-    Failure { code: 2, error: error.into() }
+    Failure {
+        code: 2,
+        error: error.into(),
+    }
 }
 
 fn load_config(arg: &ConfigArg) -> Result<Config, Failure> {
@@ -92,10 +102,15 @@ fn load_config(arg: &ConfigArg) -> Result<Config, Failure> {
 
 fn init_tracing() {
     use tracing_subscriber::{EnvFilter, fmt, prelude::*};
-    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info,iceoryx2_bb_loggers=error"));
+    let filter = EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| EnvFilter::new("info,iceoryx2_bb_loggers=error"));
     tracing_subscriber::registry()
         .with(filter)
-        .with(fmt::layer().with_writer(std::io::stderr).with_ansi(std::io::stderr().is_terminal()))
+        .with(
+            fmt::layer()
+                .with_writer(std::io::stderr)
+                .with_ansi(std::io::stderr().is_terminal()),
+        )
         .init();
 }
 
@@ -114,12 +129,24 @@ fn real_main(cli: Cli) -> Result<(), Failure> {
             );
             Ok(())
         }
-        Command::Demo { config, speedup, speed_kmh, pga_gal, prefix, json } => {
+        Command::Demo {
+            config,
+            speedup,
+            speed_kmh,
+            pga_gal,
+            prefix,
+            json,
+        } => {
             let mut cfg = load_config(&config)?;
             if let Some(p) = prefix {
                 cfg.iceoryx2.service_prefix = p;
             }
-            let opts = railquake::demo::DemoOptions { speedup, speed_kmh, pga_gal, json };
+            let opts = railquake::demo::DemoOptions {
+                speedup,
+                speed_kmh,
+                pga_gal,
+                json,
+            };
             let mut out = std::io::stdout().lock();
             match railquake::demo::run(cfg, &opts, &mut out) {
                 Ok(alarms) if alarms.iter().any(|a| a.level == 0 && a.state == 1) => Ok(()),
@@ -133,7 +160,8 @@ fn real_main(cli: Cli) -> Result<(), Failure> {
         }
         Command::Reset { config } => {
             let cfg = load_config(&config)?;
-            railquake::service::send_reset(&cfg.iceoryx2.service_prefix).context("sending reset")?;
+            railquake::service::send_reset(&cfg.iceoryx2.service_prefix)
+                .context("sending reset")?;
             println!("reset sent to {}/reset", cfg.iceoryx2.service_prefix);
             Ok(())
         }

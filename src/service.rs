@@ -52,7 +52,10 @@ impl Clock {
         let base_ns = SystemTime::now()
             .duration_since(UNIX_EPOCH)
             .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
-        Clock { base_ns, start: Instant::now() }
+        Clock {
+            base_ns,
+            start: Instant::now(),
+        }
     }
 
     /// ns since the UNIX epoch, monotonic.
@@ -105,7 +108,10 @@ pub struct LatencyLog {
 impl LatencyLog {
     /// A log with room for `capacity` values.
     pub fn with_capacity(capacity: usize) -> LatencyLog {
-        LatencyLog { values: Vec::with_capacity(capacity), overflow: 0 }
+        LatencyLog {
+            values: Vec::with_capacity(capacity),
+            overflow: 0,
+        }
     }
 
     fn push(&mut self, v: u64) {
@@ -182,14 +188,25 @@ impl Daemon {
         let side = std::thread::Builder::new()
             .name("rq-side".into())
             .spawn(move || side_loop(side_rx))
-            .map_err(|e| ServiceError::Thread { name: "rq-side", detail: e.to_string() })?;
+            .map_err(|e| ServiceError::Thread {
+                name: "rq-side",
+                detail: e.to_string(),
+            })?;
         let (ready_tx, ready_rx) = sync_channel::<Result<(), String>>(1);
         let hot_shared = Arc::clone(&shared);
         let hot = std::thread::Builder::new()
             .name("rq-hot".into())
             .spawn(move || hot_thread(&cfg, clock, &hot_shared, &side_tx, &ready_tx, &opts))
-            .map_err(|e| ServiceError::Thread { name: "rq-hot", detail: e.to_string() })?;
-        let mut d = Daemon { shared, clock, hot: Some(hot), side: Some(side) };
+            .map_err(|e| ServiceError::Thread {
+                name: "rq-hot",
+                detail: e.to_string(),
+            })?;
+        let mut d = Daemon {
+            shared,
+            clock,
+            hot: Some(hot),
+            side: Some(side),
+        };
         match ready_rx.recv() {
             Ok(Ok(())) => Ok(d),
             Ok(Err(_)) | Err(_) => {
@@ -312,18 +329,23 @@ fn hot_thread(
         let waitset = WaitSetBuilder::new()
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
-            .map_err(|e| IceError { what: "create waitset".into(), detail: format!("{e:?}") })?;
+            .map_err(|e| IceError {
+                what: "create waitset".into(),
+                detail: format!("{e:?}"),
+            })?;
         let attach = |l| {
-            waitset
-                .attach_notification(l)
-                .map_err(|e| IceError { what: "attach listener".into(), detail: format!("{e:?}") })
+            waitset.attach_notification(l).map_err(|e| IceError {
+                what: "attach listener".into(),
+                detail: format!("{e:?}"),
+            })
         };
         let _g1 = attach(&ports.accel.listener)?;
         let _g2 = attach(&ports.train.listener)?;
         let _g3 = attach(&reset.input.listener)?;
-        let _tick = waitset
-            .attach_interval(poll)
-            .map_err(|e| IceError { what: "attach interval".into(), detail: format!("{e:?}") })?;
+        let _tick = waitset.attach_interval(poll).map_err(|e| IceError {
+            what: "attach interval".into(),
+            detail: format!("{e:?}"),
+        })?;
         let mut failure: Option<ServiceError> = None;
         let run = waitset.wait_and_process(|_id| {
             if let Err(e) = hot.iteration(&reset) {
@@ -340,7 +362,10 @@ fn hot_thread(
             hot.final_heartbeat();
             return Err(e);
         }
-        run.map_err(|e| IceError { what: "wait on waitset".into(), detail: format!("{e:?}") })?;
+        run.map_err(|e| IceError {
+            what: "wait on waitset".into(),
+            detail: format!("{e:?}"),
+        })?;
     }
     hot.final_heartbeat();
     hot.summary.side_dropped = shared.side_dropped.load(Ordering::Relaxed);
@@ -356,7 +381,9 @@ struct ResetInput {
 
 impl ResetInput {
     fn open(node: &Node<ipc::Service>, prefix: &str) -> Result<ResetInput, IceError> {
-        Ok(ResetInput { input: Input::open(node, &format!("{prefix}/reset"), Qos::default())? })
+        Ok(ResetInput {
+            input: Input::open(node, &format!("{prefix}/reset"), Qos::default())?,
+        })
     }
 }
 
@@ -418,7 +445,9 @@ impl Hot<'_> {
         self.engine.handle_tick(now);
         self.flush_actions(None);
         self.heartbeat(false);
-        self.shared.alive_mono_ns.store(self.clock.mono_ns(), Ordering::Relaxed);
+        self.shared
+            .alive_mono_ns
+            .store(self.clock.mono_ns(), Ordering::Relaxed);
         Ok(())
     }
 
@@ -505,24 +534,42 @@ fn log_action(a: &Action, health_logged: &mut u64) {
     match *a {
         Action::Alarm { alarm, cause } => match alarm.state {
             AlarmState::Raised => tracing::warn!(
-                train_id = alarm.train_id, level = alarm.level, pga_gal = alarm.pga_gal,
-                threshold_gal = alarm.threshold_gal, speed_kmh = alarm.speed_kmh,
-                sensor_id = alarm.sensor_id, episode_id = alarm.episode_id, ?cause,
+                train_id = alarm.train_id,
+                level = alarm.level,
+                pga_gal = alarm.pga_gal,
+                threshold_gal = alarm.threshold_gal,
+                speed_kmh = alarm.speed_kmh,
+                sensor_id = alarm.sensor_id,
+                episode_id = alarm.episode_id,
+                ?cause,
                 latency_us = (alarm.t_ns.saturating_sub(alarm.sample_t_ns)) as f64 / 1e3,
                 "brake alarm raised"
             ),
             AlarmState::Cleared => tracing::info!(
-                train_id = alarm.train_id, level = alarm.level, ?cause, "alarm cleared"
+                train_id = alarm.train_id,
+                level = alarm.level,
+                ?cause,
+                "alarm cleared"
             ),
         },
-        Action::EpisodeOpened { episode_id, sensor_id, metric_gal, .. } => {
+        Action::EpisodeOpened {
+            episode_id,
+            sensor_id,
+            metric_gal,
+            ..
+        } => {
             tracing::info!(episode_id, sensor_id, metric_gal, "episode opened");
         }
         Action::EpisodeClosed { episode_id, .. } => tracing::info!(episode_id, "episode closed"),
-        Action::Health { sensor_id, kind, value, .. } => {
+        Action::Health {
+            sensor_id,
+            kind,
+            value,
+            ..
+        } => {
             // Rejections can come at the sample rate: log the first ones, then every 1000th.
             *health_logged += 1;
-            let quiet = *health_logged > 100 && *health_logged % 1000 != 0;
+            let quiet = *health_logged > 100 && !health_logged.is_multiple_of(1000);
             if !quiet {
                 match kind {
                     HealthKind::Gap => tracing::info!(sensor_id, missing = value, "sequence gap"),
@@ -530,21 +577,55 @@ fn log_action(a: &Action, health_logged: &mut u64) {
                 }
             }
         }
-        Action::SensorHealth { sensor_id, fault, .. } => match fault {
+        Action::SensorHealth {
+            sensor_id, fault, ..
+        } => match fault {
             Some(f) => tracing::warn!(sensor_id, fault = ?f, "sensor stops voting"),
             None => tracing::info!(sensor_id, "sensor votes again"),
         },
-        Action::Mode { mode, vote_k, vote_n, .. } => {
+        Action::Mode {
+            mode,
+            vote_k,
+            vote_n,
+            ..
+        } => {
             tracing::warn!(?mode, vote = %format!("{vote_k}oo{vote_n}"), "mode changed");
         }
-        Action::Threshold { train_id, speed_used_kmh, threshold_gal, reason, .. } => {
-            tracing::debug!(train_id, speed_used_kmh, threshold_gal, ?reason, "threshold");
+        Action::Threshold {
+            train_id,
+            speed_used_kmh,
+            threshold_gal,
+            reason,
+            ..
+        } => {
+            tracing::debug!(
+                train_id,
+                speed_used_kmh,
+                threshold_gal,
+                ?reason,
+                "threshold"
+            );
         }
-        Action::Warning { kind, train_id, value, .. } => {
+        Action::Warning {
+            kind,
+            train_id,
+            value,
+            ..
+        } => {
             tracing::warn!(?kind, train_id, value, "warning");
         }
-        Action::ResetRefused { train_id, level, remaining_s, .. } => {
-            tracing::warn!(train_id, level, remaining_s, "reset refused: not quiet long enough");
+        Action::ResetRefused {
+            train_id,
+            level,
+            remaining_s,
+            ..
+        } => {
+            tracing::warn!(
+                train_id,
+                level,
+                remaining_s,
+                "reset refused: not quiet long enough"
+            );
         }
     }
 }

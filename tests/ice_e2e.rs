@@ -1,5 +1,7 @@
 //! End to end over iceoryx2: in-process and across processes with the real `railquake run` binary.
 
+#![allow(clippy::unwrap_used)] // Test code: a panic is a failed test with its line.
+
 mod common;
 
 use std::process::{Command, Stdio};
@@ -12,20 +14,40 @@ use railquake::types::train_flags;
 
 /// Publishes `n` samples of a 2 Hz lateral sine of `amp_gal` on sensor 1 at 100 Hz (paced at 1 ms),
 /// with a train report every 10 samples, and collects alarms until `wait` after the last sample.
-fn play(client: &Client, amp_gal: f32, seq0: u32, n: u32, speed_kmh: f32, wait: Duration) -> Vec<BrakeAlarm> {
+fn play(
+    client: &Client,
+    amp_gal: f32,
+    seq0: u32,
+    n: u32,
+    speed_kmh: f32,
+    wait: Duration,
+) -> Vec<BrakeAlarm> {
     let clock = Clock::new();
     let mut alarms = Vec::new();
     for i in seq0..seq0 + n {
         if i % 10 == 0 {
             client
                 .train
-                .send(TrainReport { t_ns: clock.now_ns(), position_m: 0.0, train_id: 42, speed_kmh, flags: train_flags::IN_ZONE, reserved: 0 })
+                .send(TrainReport {
+                    t_ns: clock.now_ns(),
+                    position_m: 0.0,
+                    train_id: 42,
+                    speed_kmh,
+                    flags: train_flags::IN_ZONE,
+                    reserved: 0,
+                })
                 .unwrap();
         }
         let y = amp_gal * (2.0 * std::f32::consts::PI * 2.0 * i as f32 / 100.0).sin();
         client
             .accel
-            .send(AccelSample { t_ns: clock.now_ns(), sensor_id: 1, seq: i, accel_gal: [0.01 * (i % 7) as f32, y, 980.0], status: 0 })
+            .send(AccelSample {
+                t_ns: clock.now_ns(),
+                sensor_id: 1,
+                seq: i,
+                accel_gal: [0.01 * (i % 7) as f32, y, 980.0],
+                status: 0,
+            })
             .unwrap();
         std::thread::sleep(Duration::from_millis(1));
         while let Some(a) = client.alarm.receive().unwrap() {
@@ -53,7 +75,10 @@ fn in_process_daemon_raises_for_350_kmh_and_not_for_quiet() {
     assert!(quiet.is_empty(), "{quiet:?}");
     // 50 Gal at 350 km/h: warning (level 1) and brake alarm (level 0) for train 42.
     let loud = play(&client, 50.0, 100, 100, 350.0, Duration::from_millis(50));
-    let brake: Vec<_> = loud.iter().filter(|a| a.level == 0 && a.state == 1).collect();
+    let brake: Vec<_> = loud
+        .iter()
+        .filter(|a| a.level == 0 && a.state == 1)
+        .collect();
     assert_eq!(brake.len(), 1, "{loud:?}");
     let a = brake[0];
     assert_eq!(a.train_id, 42);
@@ -91,11 +116,19 @@ fn daemon_process_serves_a_client_process_and_stops_on_sigterm() {
         if let Some(s) = client.status.receive().unwrap() {
             break s;
         }
-        assert!(t0.elapsed() < Duration::from_secs(20), "no heartbeat from the daemon");
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "no heartbeat from the daemon"
+        );
     };
     assert_eq!(first.configured_sensors, 1);
     let alarms = play(&client, 50.0, 0, 100, 350.0, Duration::from_millis(100));
-    assert!(alarms.iter().any(|a| a.level == 0 && a.state == 1 && a.train_id == 42), "{alarms:?}");
+    assert!(
+        alarms
+            .iter()
+            .any(|a| a.level == 0 && a.state == 1 && a.train_id == 42),
+        "{alarms:?}"
+    );
     // Heartbeats keep coming at least once a second.
     std::thread::sleep(Duration::from_millis(1100));
     let mut beats = 0;
@@ -111,7 +144,10 @@ fn daemon_process_serves_a_client_process_and_stops_on_sigterm() {
     while let Some(s) = client.status.receive().unwrap() {
         last = Some(s);
     }
-    assert_eq!(last.map(|s| s.mode), Some(railquake::io::payload::MODE_STOPPING));
+    assert_eq!(
+        last.map(|s| s.mode),
+        Some(railquake::io::payload::MODE_STOPPING)
+    );
 }
 
 #[test]
@@ -119,15 +155,25 @@ fn bad_config_exits_2_with_file_and_line() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("bad.toml");
     std::fs::write(&p, common::config_text("x", &[("k = 2", "k = 7")])).unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_railquake")).args(["run", "--config"]).arg(&p).output().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_railquake"))
+        .args(["run", "--config"])
+        .arg(&p)
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("bad.toml:") && err.contains("`vote.k` is 7"), "{err}");
+    assert!(
+        err.contains("bad.toml:") && err.contains("`vote.k` is 7"),
+        "{err}"
+    );
 }
 
 #[test]
 fn check_config_json_has_stable_keys() {
-    let out = Command::new(env!("CARGO_BIN_EXE_railquake")).args(["check-config", "--json"]).output().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_railquake"))
+        .args(["check-config", "--json"])
+        .output()
+        .unwrap();
     assert!(out.status.success());
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["eat"]["source"], "paper");
@@ -147,14 +193,28 @@ fn demo_json_reports_the_alarm_with_latency() {
         .args(["demo", "--json", "--speedup", "20", "--prefix", &prefix])
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let lines: Vec<serde_json::Value> =
-        String::from_utf8_lossy(&out.stdout).lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
     let alarm = lines
         .iter()
         .find(|l| l["event"] == "alarm" && l["level"] == 0 && l["state"] == "raised")
         .expect("a brake alarm line");
-    for key in ["train_id", "speed_kmh", "pga_gal", "threshold_gal", "sample_t_ns", "t_ns", "latency_us"] {
+    for key in [
+        "train_id",
+        "speed_kmh",
+        "pga_gal",
+        "threshold_gal",
+        "sample_t_ns",
+        "t_ns",
+        "latency_us",
+    ] {
         assert!(!alarm[key].is_null(), "{key} missing in {alarm}");
     }
     assert_eq!(alarm["speed_kmh"], 350.0);

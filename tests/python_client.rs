@@ -1,6 +1,8 @@
 //! A client no one here wrote: the official iceoryx2 Python binding publishes into a running
 //! `railquake run`, and the alarms it receives are checked (DESIGN.md §7, step 3).
 
+#![allow(clippy::unwrap_used)] // Test code: a panic is a failed test with its line.
+
 mod common;
 
 use std::process::{Command, Stdio};
@@ -26,25 +28,43 @@ fn python_iceoryx2_client_gets_the_brake_alarm() {
     let t0 = Instant::now();
     while probe.status.receive().unwrap().is_none() {
         probe.status.wait(Duration::from_millis(50));
-        assert!(t0.elapsed() < Duration::from_secs(20), "daemon did not start");
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "daemon did not start"
+        );
     }
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/python/iceoryx2_client.py");
-    let out = Command::new(&python).arg(script).arg(&prefix).output().unwrap();
+    let script = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/python/iceoryx2_client.py"
+    );
+    let out = Command::new(&python)
+        .arg(script)
+        .arg(&prefix)
+        .output()
+        .unwrap();
     unsafe { libc::kill(daemon.id() as i32, libc::SIGTERM) };
     let status = daemon.wait().unwrap();
-    assert!(out.status.success(), "python client failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "python client failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(status.success());
     let alarms: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
-    let brake: Vec<_> =
-        alarms.iter().filter(|a| a["level"] == 0 && a["state"] == 1 && a["train_id"] == 42).collect();
+    let brake: Vec<_> = alarms
+        .iter()
+        .filter(|a| a["level"] == 0 && a["state"] == 1 && a["train_id"] == 42)
+        .collect();
     assert_eq!(brake.len(), 1, "{alarms:?}");
     // When the client stops publishing, its only sensor goes stale and the daemon latches the
     // fail-safe section alarm (cause code 2 in `reserved`) — never silence.
     assert!(
-        alarms.iter().all(|a| a["train_id"] == 42 || (a["train_id"] == 0 && a["reserved"] == 2)),
+        alarms
+            .iter()
+            .all(|a| a["train_id"] == 42 || (a["train_id"] == 0 && a["reserved"] == 2)),
         "{alarms:?}"
     );
     let a = brake[0];

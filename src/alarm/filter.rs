@@ -17,7 +17,12 @@ impl HighPass {
     /// A high-pass with corner `corner_hz` for samples `dt_s` apart.
     pub fn new(corner_hz: f64, dt_s: f64) -> HighPass {
         let rc_s = 1.0 / (2.0 * PI * corner_hz);
-        HighPass { a: rc_s / (rc_s + dt_s), x_prev: 0.0, y_prev: 0.0, primed: false }
+        HighPass {
+            a: rc_s / (rc_s + dt_s),
+            x_prev: 0.0,
+            y_prev: 0.0,
+            primed: false,
+        }
     }
 
     /// Filters one value. The first value primes the filter and yields 0, so a constant offset never
@@ -126,7 +131,11 @@ mod tests {
     fn lowpass_is_butterworth() {
         // Butterworth 2nd order: |H| = 1/sqrt(1 + (f/fc)^4) (analogue prototype; the bilinear
         // transform warps frequency near Nyquist, so test well below it), tolerance 2 %.
-        for (f, want) in [(1.0, 1.0), (25.0, 0.7071), (50.0, 1.0 / 17f64.sqrt())] {
+        for (f, want) in [
+            (1.0, 1.0),
+            (25.0, std::f64::consts::FRAC_1_SQRT_2),
+            (50.0, 1.0 / 17f64.sqrt()),
+        ] {
             let mut lp = LowPass::new(25.0, 1000.0);
             let g = gain(|x| lp.step(x), f, 1000.0);
             assert!((g - want).abs() / want < 0.02, "f {f}: {g} vs {want}");

@@ -425,7 +425,8 @@ impl Engine {
     /// The level-0 threshold that currently applies to a train (or the section for
     /// [`SECTION_TRAIN_ID`]), Gal.
     pub fn threshold_gal(&self, train_id: u32) -> Option<f64> {
-        self.slot_of(train_id).map(|i| self.slots[i].levels[0].threshold_gal)
+        self.slot_of(train_id)
+            .map(|i| self.slots[i].levels[0].threshold_gal)
     }
 
     /// Whether an alarm is latched for a train (or the section) at a level.
@@ -439,7 +440,11 @@ impl Engine {
         if train_id == SECTION_TRAIN_ID {
             return Some(0);
         }
-        self.slots.iter().skip(1).position(|s| s.active && s.train_id == train_id).map(|i| i + 1)
+        self.slots
+            .iter()
+            .skip(1)
+            .position(|s| s.active && s.train_id == train_id)
+            .map(|i| i + 1)
     }
 
     fn push(&mut self, a: Action) {
@@ -499,10 +504,19 @@ impl Engine {
                 | HealthKind::OutOfOrderTime => self.counters.rejected += 1,
                 _ => {}
             }
-            self.push(Action::Health { t_ns: now, sensor_id, kind, value });
+            self.push(Action::Health {
+                t_ns: now,
+                sensor_id,
+                kind,
+                value,
+            });
         }
         if let Some(change) = events.health_change {
-            self.push(Action::SensorHealth { t_ns: now, sensor_id, fault: change });
+            self.push(Action::SensorHealth {
+                t_ns: now,
+                sensor_id,
+                fault: change,
+            });
             self.recompute_mode(now);
         }
         if !out.accepted {
@@ -536,8 +550,8 @@ impl Engine {
             self.handle_tick(now);
         }
         self.counters.train_reports += 1;
-        let leaving = report.flags & train_flags::LEFT_ZONE != 0
-            || report.flags & train_flags::IN_ZONE == 0;
+        let leaving =
+            report.flags & train_flags::LEFT_ZONE != 0 || report.flags & train_flags::IN_ZONE == 0;
         let existing = self.slot_of_train(report.train_id);
         if leaving {
             if let Some(i) = existing {
@@ -555,7 +569,11 @@ impl Engine {
                 value: reported,
             });
         }
-        let speed_used = if absurd { self.s.line_max_speed_kmh } else { reported };
+        let speed_used = if absurd {
+            self.s.line_max_speed_kmh
+        } else {
+            reported
+        };
         let (i, entered) = match existing {
             Some(i) => (i, false),
             None => match self.slots.iter().skip(1).position(|s| !s.active) {
@@ -585,7 +603,9 @@ impl Engine {
                     levels: std::mem::take(&mut slot.levels),
                     ..Slot::new(0)
                 };
-                slot.levels.iter_mut().for_each(|l| *l = LevelState::default());
+                slot.levels
+                    .iter_mut()
+                    .for_each(|l| *l = LevelState::default());
                 debug_assert_eq!(slot.levels.len(), n);
             }
             slot.speed_reported_kmh = reported;
@@ -596,7 +616,11 @@ impl Engine {
         self.refresh_thresholds(i);
         let after = self.slots[i].levels[0].threshold_gal;
         if entered || (after - before).abs() > 1e-9 {
-            let reason = if entered { ThresholdReason::Entered } else { ThresholdReason::Report };
+            let reason = if entered {
+                ThresholdReason::Entered
+            } else {
+                ThresholdReason::Report
+            };
             self.push_threshold(i, now, reason);
         }
         if entered {
@@ -612,7 +636,11 @@ impl Engine {
         for i in 0..self.sensors.len() {
             if let Some(change) = self.sensors[i].check_stale(now) {
                 let sensor_id = self.sensors[i].id();
-                self.push(Action::SensorHealth { t_ns: now, sensor_id, fault: change });
+                self.push(Action::SensorHealth {
+                    t_ns: now,
+                    sensor_id,
+                    fault: change,
+                });
                 changed = true;
             }
         }
@@ -621,7 +649,9 @@ impl Engine {
         }
         for i in 1..self.slots.len() {
             let slot = &self.slots[i];
-            if slot.active && !slot.stale && now.saturating_sub(slot.last_rx_ns) > self.s.train_stale_ns
+            if slot.active
+                && !slot.stale
+                && now.saturating_sub(slot.last_rx_ns) > self.s.train_stale_ns
             {
                 let line_max = self.s.line_max_speed_kmh;
                 let slot = &mut self.slots[i];
@@ -639,7 +669,10 @@ impl Engine {
             let quiet = now.saturating_sub(self.episode_last_trigger_ns) >= self.s.post_ns;
             if quiet && !self.any_alarm_active(now) {
                 self.episode = None;
-                self.push(Action::EpisodeClosed { episode_id: id, t_ns: now });
+                self.push(Action::EpisodeClosed {
+                    episode_id: id,
+                    t_ns: now,
+                });
                 for s in &mut self.sensors {
                     s.reset_running_pga();
                 }
@@ -658,13 +691,22 @@ impl Engine {
             }
         }
         for slot in self.slots.iter().skip(1).filter(|s| s.active && !s.stale) {
-            due = due.min(slot.last_rx_ns.saturating_add(self.s.train_stale_ns).saturating_add(1));
+            due = due.min(
+                slot.last_rx_ns
+                    .saturating_add(self.s.train_stale_ns)
+                    .saturating_add(1),
+            );
         }
         // Quiet periods are only extended by inputs, so these are lower bounds too.
         if self.episode.is_some() {
             due = due.min(self.episode_last_trigger_ns.saturating_add(self.s.post_ns));
         }
-        for l in self.slots.iter().flat_map(|s| s.levels.iter()).filter(|l| l.latched) {
+        for l in self
+            .slots
+            .iter()
+            .flat_map(|s| s.levels.iter())
+            .filter(|l| l.latched)
+        {
             due = due.min(l.last_active_ns.saturating_add(self.s.release_ns));
         }
         due.max(now)
@@ -690,7 +732,11 @@ impl Engine {
             mode: self.mode,
             healthy_sensors: self.healthy,
             configured_sensors: u32::try_from(self.sensors.len()).unwrap_or(u32::MAX),
-            vote_k: if self.healthy == 0 { 0 } else { self.vote_k_eff },
+            vote_k: if self.healthy == 0 {
+                0
+            } else {
+                self.vote_k_eff
+            },
             vote_n: self.healthy,
             active_alarms: u32::try_from(active_alarms).unwrap_or(u32::MAX),
             trains_in_zone: u32::try_from(self.slots.iter().skip(1).filter(|s| s.active).count())
@@ -828,32 +874,41 @@ impl Engine {
             }
             if self.votes(now, t) >= k {
                 let pga = metric.unwrap_or_else(|| self.voted_peak(now));
-                self.raise(i, level, now, sample_t_ns, sensor_id, pga, AlarmCause::Exceedance);
+                self.raise(
+                    i,
+                    level,
+                    now,
+                    sample_t_ns,
+                    sensor_id,
+                    pga,
+                    AlarmCause::Exceedance,
+                );
             }
         }
     }
 
     /// The k-th highest windowed peak among voting sensors: the value the vote was decided on.
+    /// (k is tracked up to 8; beyond that the 8th highest is reported, a lower bound.)
     fn voted_peak(&self, now: TimeNs) -> f64 {
-        let k = self.vote_k_eff as usize;
-        let mut best = [0.0f64; 8];
-        let mut peaks = 0usize;
-        let mut min_of_best = f64::INFINITY;
+        let k = (self.vote_k_eff as usize).clamp(1, 8);
+        let mut top = [f64::NEG_INFINITY; 8];
         for s in self.sensors.iter().filter(|s| s.is_voting()) {
             let p = s.window_peak_gal(now);
-            // Keep the k (≤ 8) largest without allocating.
-            let cap = k.clamp(1, 8);
-            if peaks < cap {
-                best[peaks] = p;
-                peaks += 1;
-            } else if p > min_of_best {
-                if let Some(pos) = best[..cap].iter().position(|&b| b == min_of_best) {
-                    best[pos] = p;
+            if p > top[k - 1] {
+                // Insert into the descending top-k without allocating.
+                let mut i = k - 1;
+                while i > 0 && top[i - 1] < p {
+                    top[i] = top[i - 1];
+                    i -= 1;
                 }
+                top[i] = p;
             }
-            min_of_best = best[..peaks].iter().copied().fold(f64::INFINITY, f64::min);
         }
-        if peaks == 0 { 0.0 } else { min_of_best }
+        if top[k - 1].is_finite() {
+            top[k - 1]
+        } else {
+            0.0
+        }
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -956,7 +1011,8 @@ impl Engine {
 
     fn any_alarm_active(&self, now: TimeNs) -> bool {
         self.slots.iter().flat_map(|s| s.levels.iter()).any(|l| {
-            l.latched && now.saturating_sub(l.last_active_ns) < self.s.release_ns.max(self.s.post_ns)
+            l.latched
+                && now.saturating_sub(l.last_active_ns) < self.s.release_ns.max(self.s.post_ns)
         })
     }
 
@@ -989,7 +1045,11 @@ impl Engine {
         let n = u32::try_from(self.sensors.len()).unwrap_or(u32::MAX);
         let h = u32::try_from(self.sensors.iter().filter(|s| s.is_voting()).count())
             .unwrap_or(u32::MAX);
-        let k_eff = if h == 0 { 0 } else { self.s.vote_k.saturating_sub(n - h).max(1) };
+        let k_eff = if h == 0 {
+            0
+        } else {
+            self.s.vote_k.saturating_sub(n - h).max(1)
+        };
         let mode = if h == n {
             Mode::Normal
         } else if h > 0 {
@@ -1012,7 +1072,12 @@ impl Engine {
                 }
             }
         }
-        self.push(Action::Mode { t_ns: now, mode, vote_k: k_eff, vote_n: h });
+        self.push(Action::Mode {
+            t_ns: now,
+            mode,
+            vote_k: k_eff,
+            vote_n: h,
+        });
         if mode == Mode::Failed {
             if self.s.on_all_failed == AllFailedPolicy::Alarm {
                 for i in 0..self.slots.len() {

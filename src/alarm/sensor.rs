@@ -40,7 +40,9 @@ impl Events {
     }
 
     pub fn iter(&self) -> impl Iterator<Item = (HealthKind, f64)> + '_ {
-        self.items[..self.len].iter().filter_map(|(k, v)| k.map(|k| (k, *v)))
+        self.items[..self.len]
+            .iter()
+            .filter_map(|(k, v)| k.map(|k| (k, *v)))
     }
 }
 
@@ -60,7 +62,11 @@ struct WindowPeak {
 impl WindowPeak {
     fn new(window_ns: u64) -> WindowPeak {
         let bucket_ns = (window_ns / (BUCKETS as u64 - 1)).max(1);
-        WindowPeak { bucket_ns, index: [u64::MAX; BUCKETS], peak: [0.0; BUCKETS] }
+        WindowPeak {
+            bucket_ns,
+            index: [u64::MAX; BUCKETS],
+            peak: [0.0; BUCKETS],
+        }
     }
 
     fn record(&mut self, t_ns: TimeNs, v: f64) {
@@ -175,7 +181,11 @@ impl SensorState {
 
     /// When this sensor becomes stale if nothing arrives (None if already faulty).
     pub fn stale_deadline(&self) -> Option<TimeNs> {
-        self.fault.is_none().then(|| self.last_rx_ns.saturating_add(self.stale_ns).saturating_add(1))
+        self.fault.is_none().then(|| {
+            self.last_rx_ns
+                .saturating_add(self.stale_ns)
+                .saturating_add(1)
+        })
     }
 
     pub fn running_pga_gal(&self) -> f64 {
@@ -218,7 +228,12 @@ impl SensorState {
     }
 
     /// Checks and filters one sample. `ev` receives health events and a health change.
-    pub fn ingest(&mut self, now: TimeNs, s: &AccelSample, ev: &mut Events) -> super::SampleOutcome {
+    pub fn ingest(
+        &mut self,
+        now: TimeNs,
+        s: &AccelSample,
+        ev: &mut Events,
+    ) -> super::SampleOutcome {
         let mut out = super::SampleOutcome::default();
         let a = s.accel_gal;
         if a.iter().any(|v| !v.is_finite()) {

@@ -66,7 +66,9 @@ type Expect = (f64, f64, u32, u32, bool);
 
 /// Deterministic pseudo-noise in [-1, 1] (an LCG: tests need no RNG crate state).
 fn noise(i: u64, sensor: u32) -> f64 {
-    let mut x = i.wrapping_mul(6364136223846793005).wrapping_add(u64::from(sensor) * 1442695040888963407);
+    let mut x = i
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(u64::from(sensor) * 1442695040888963407);
     x ^= x >> 33;
     (x % 20001) as f64 / 10000.0 - 1.0
 }
@@ -86,7 +88,13 @@ fn run(cfg: &Config, steps: &[Step], end_s: f64) -> Vec<(f64, BrakeAlarm, AlarmC
             Step::Train(t, id, v, flags) => events.push((
                 ns(t),
                 order,
-                Ev::Train(TrainReport { t_ns: ns(t), position_m: 0.0, train_id: id, speed_kmh: v, flags }),
+                Ev::Train(TrainReport {
+                    t_ns: ns(t),
+                    position_m: 0.0,
+                    train_id: id,
+                    speed_kmh: v,
+                    flags,
+                }),
             )),
             Step::Reset(t) => events.push((ns(t), order, Ev::Reset)),
             Step::Accel(t0, t1, sensor, _) | Step::Status(t0, t1, sensor, _) => {
@@ -96,21 +104,30 @@ fn run(cfg: &Config, steps: &[Step], end_s: f64) -> Vec<(f64, BrakeAlarm, AlarmC
                     let t = i as f64 / RATE_HZ;
                     let (accel_gal, status) = match *step {
                         Step::Accel(.., Shape::Noise(a)) => (
-                            [(a * noise(i, sensor)) as f32, (a * noise(i + 7, sensor)) as f32, 980.0],
+                            [
+                                (a * noise(i, sensor)) as f32,
+                                (a * noise(i + 7, sensor)) as f32,
+                                980.0,
+                            ],
                             0,
                         ),
                         Step::Accel(.., Shape::Sine(a, f)) => (
                             [
                                 (0.5 * noise(i, sensor)) as f32,
                                 (a * (2.0 * std::f64::consts::PI * f * (t - t0)).sin()
-                                    + 0.5 * noise(i + 7, sensor)) as f32,
+                                    + 0.5 * noise(i + 7, sensor))
+                                    as f32,
                                 980.0,
                             ],
                             0,
                         ),
                         Step::Accel(.., Shape::NaN) => ([f32::NAN; 3], 0),
                         Step::Status(.., bits) => (
-                            [(0.5 * noise(i, sensor)) as f32, (0.5 * noise(i + 7, sensor)) as f32, 980.0],
+                            [
+                                (0.5 * noise(i, sensor)) as f32,
+                                (0.5 * noise(i + 7, sensor)) as f32,
+                                980.0,
+                            ],
                             bits,
                         ),
                         _ => unreachable!(),
@@ -170,9 +187,19 @@ fn check(cfg: &Config, steps: &[Step], end_s: f64, expect: &[Expect]) {
     let trace = run(cfg, steps, end_s);
     let got: Vec<String> = trace
         .iter()
-        .map(|(t, a, c)| format!("{t:.3}s train {} level {} {:?} {c:?} pga {:.1} thr {:.1}", a.train_id, a.level, a.state, a.pga_gal, a.threshold_gal))
+        .map(|(t, a, c)| {
+            format!(
+                "{t:.3}s train {} level {} {:?} {c:?} pga {:.1} thr {:.1}",
+                a.train_id, a.level, a.state, a.pga_gal, a.threshold_gal
+            )
+        })
         .collect();
-    assert_eq!(trace.len(), expect.len(), "alarm trace:\n{}", got.join("\n"));
+    assert_eq!(
+        trace.len(),
+        expect.len(),
+        "alarm trace:\n{}",
+        got.join("\n")
+    );
     for ((t, a, _), &(lo, hi, train, level, raised)) in trace.iter().zip(expect) {
         let ok = *t >= lo
             && *t <= hi
@@ -189,7 +216,9 @@ const LEFT: u32 = train_flags::LEFT_ZONE;
 /// Train reports every 0.5 s from t0 to t1.
 fn reports(t0: f64, t1: f64, id: u32, v: f32) -> Vec<Step> {
     let n = ((t1 - t0) / 0.5).round() as usize;
-    (0..=n).map(|i| Step::Train(t0 + 0.5 * i as f64, id, v, IN)).collect()
+    (0..=n)
+        .map(|i| Step::Train(t0 + 0.5 * i as f64, id, v, IN))
+        .collect()
 }
 
 #[test]
@@ -201,7 +230,12 @@ fn quake_at_350_kmh_raises_brake_and_warning_levels() {
     steps.push(Step::Accel(0.0, 10.0, 1, Shape::Noise(2.0)));
     steps.push(Step::Accel(10.0, 13.0, 1, Shape::Sine(50.0, 2.0)));
     steps.push(Step::Accel(13.0, 20.0, 1, Shape::Noise(2.0)));
-    check(&cfg, &steps, 20.0, &[(10.0, 10.1, 7, 1, true), (10.0, 10.1, 7, 0, true)]);
+    check(
+        &cfg,
+        &steps,
+        20.0,
+        &[(10.0, 10.1, 7, 1, true), (10.0, 10.1, 7, 0, true)],
+    );
 }
 
 #[test]
@@ -223,7 +257,12 @@ fn stale_speed_falls_back_to_line_maximum() {
     let mut steps = reports(0.0, 2.0, 7, 150.0);
     steps.push(Step::Accel(0.0, 10.0, 1, Shape::Noise(2.0)));
     steps.push(Step::Accel(10.0, 13.0, 1, Shape::Sine(50.0, 2.0)));
-    check(&cfg, &steps, 13.0, &[(10.0, 10.1, 7, 1, true), (10.0, 10.1, 7, 0, true)]);
+    check(
+        &cfg,
+        &steps,
+        13.0,
+        &[(10.0, 10.1, 7, 1, true), (10.0, 10.1, 7, 0, true)],
+    );
 }
 
 #[test]
@@ -233,7 +272,12 @@ fn section_alarm_when_no_train_is_known() {
         Step::Accel(0.0, 10.0, 1, Shape::Noise(2.0)),
         Step::Accel(10.0, 13.0, 1, Shape::Sine(50.0, 2.0)),
     ];
-    check(&cfg, &steps, 14.0, &[(10.0, 10.1, 0, 1, true), (10.0, 10.1, 0, 0, true)]);
+    check(
+        &cfg,
+        &steps,
+        14.0,
+        &[(10.0, 10.1, 0, 1, true), (10.0, 10.1, 0, 0, true)],
+    );
 }
 
 #[test]
@@ -242,7 +286,12 @@ fn absurd_speed_uses_line_maximum() {
     let mut steps = reports(0.0, 20.0, 7, -80.0);
     steps.push(Step::Accel(0.0, 10.0, 1, Shape::Noise(2.0)));
     steps.push(Step::Accel(10.0, 13.0, 1, Shape::Sine(50.0, 2.0)));
-    check(&cfg, &steps, 13.0, &[(10.0, 10.1, 7, 1, true), (10.0, 10.1, 7, 0, true)]);
+    check(
+        &cfg,
+        &steps,
+        13.0,
+        &[(10.0, 10.1, 7, 1, true), (10.0, 10.1, 7, 0, true)],
+    );
 }
 
 #[test]
@@ -353,7 +402,12 @@ fn two_out_of_three_needs_two_sensors() {
     two.push(Step::Accel(10.2, 13.0, 2, Shape::Sine(50.0, 2.0)));
     two.push(Step::Accel(13.0, 30.0, 2, Shape::Noise(1.0)));
     // Sensor 2 starts 0.2 s later, inside the 0.5 s coincidence window.
-    check(&cfg, &two, 30.0, &[(10.2, 10.3, 7, 1, true), (10.2, 10.3, 7, 0, true)]);
+    check(
+        &cfg,
+        &two,
+        30.0,
+        &[(10.2, 10.3, 7, 1, true), (10.2, 10.3, 7, 0, true)],
+    );
 }
 
 #[test]
@@ -366,21 +420,44 @@ fn losing_sensors_degrades_the_vote_explicitly() {
     steps.push(Step::Accel(10.0, 13.0, 1, Shape::Sine(50.0, 2.0)));
     steps.push(Step::Accel(0.0, 5.0, 2, Shape::Noise(1.0)));
     steps.push(Step::Accel(0.0, 5.0, 3, Shape::Noise(1.0)));
-    check(&cfg, &steps, 13.0, &[(10.0, 10.1, 7, 1, true), (10.0, 10.1, 7, 0, true)]);
+    check(
+        &cfg,
+        &steps,
+        13.0,
+        &[(10.0, 10.1, 7, 1, true), (10.0, 10.1, 7, 0, true)],
+    );
 
     // The mode changes are published.
     let mut e = Engine::new(&cfg, T0, 1);
     for i in 0..100u32 {
-        e.handle_sample(ns(f64::from(i) / 100.0), &AccelSample { t_ns: ns(f64::from(i) / 100.0), sensor_id: 1, seq: i, accel_gal: [0.1 * i as f32, 0.0, 0.0], status: 0 });
+        e.handle_sample(
+            ns(f64::from(i) / 100.0),
+            &AccelSample {
+                t_ns: ns(f64::from(i) / 100.0),
+                sensor_id: 1,
+                seq: i,
+                accel_gal: [0.1 * i as f32, 0.0, 0.0],
+                status: 0,
+            },
+        );
     }
     e.handle_tick(ns(1.0));
     let modes: Vec<_> = std::iter::from_fn(|| e.poll_action())
         .filter_map(|a| match a {
-            Action::Mode { mode, vote_k, vote_n, .. } => Some((mode, vote_k, vote_n)),
+            Action::Mode {
+                mode,
+                vote_k,
+                vote_n,
+                ..
+            } => Some((mode, vote_k, vote_n)),
             _ => None,
         })
         .collect();
-    assert_eq!(modes, vec![(Mode::Degraded, 1, 1)], "both silent sensors go stale in one tick");
+    assert_eq!(
+        modes,
+        vec![(Mode::Degraded, 1, 1)],
+        "both silent sensors go stale in one tick"
+    );
     assert_eq!(e.status(ns(1.0)).mode, Mode::Degraded);
 }
 
@@ -391,10 +468,14 @@ fn all_sensors_lost_latches_a_fail_safe_alarm() {
     steps.push(Step::Accel(0.0, 2.0, 1, Shape::Noise(1.0)));
     let trace = run(&cfg, &steps, 5.0);
     assert_eq!(trace.len(), 2, "{trace:?}"); // section (no: train known) — train 7 and section
-    assert!(trace.iter().all(|(t, a, c)| *c == AlarmCause::AllSensorsFailed
-        && a.level == 0
-        && a.state == AlarmState::Raised
-        && (2.2..2.3).contains(t)));
+    assert!(
+        trace
+            .iter()
+            .all(|(t, a, c)| *c == AlarmCause::AllSensorsFailed
+                && a.level == 0
+                && a.state == AlarmState::Raised
+                && (2.2..2.3).contains(t))
+    );
 }
 
 #[test]
@@ -406,7 +487,14 @@ fn nan_samples_are_rejected_and_sensor_marked_faulty() {
     steps.push(Step::Accel(2.0, 2.05, 1, Shape::NaN));
     steps.push(Step::Accel(2.05, 5.0, 1, Shape::Noise(1.0)));
     let trace = run(&cfg, &steps, 5.0);
-    assert!(trace.iter().any(|(t, a, c)| *c == AlarmCause::AllSensorsFailed && a.train_id == 7 && (2.04..2.05).contains(t)), "{trace:?}");
+    assert!(
+        trace
+            .iter()
+            .any(|(t, a, c)| *c == AlarmCause::AllSensorsFailed
+                && a.train_id == 7
+                && (2.04..2.05).contains(t)),
+        "{trace:?}"
+    );
 }
 
 #[test]
@@ -417,12 +505,30 @@ fn flat_line_sensor_stops_voting() {
     for i in 0..400u32 {
         let t = ns(f64::from(i) / 100.0);
         for s in 1..=3u32 {
-            let a = if s == 2 { [3.0, 3.0, 3.0] } else { [noise(u64::from(i), s) as f32, 0.0, 0.0] };
-            e.handle_sample(t, &AccelSample { t_ns: t, sensor_id: s, seq: i, accel_gal: a, status: 0 });
+            let a = if s == 2 {
+                [3.0, 3.0, 3.0]
+            } else {
+                [noise(u64::from(i), s) as f32, 0.0, 0.0]
+            };
+            e.handle_sample(
+                t,
+                &AccelSample {
+                    t_ns: t,
+                    sensor_id: s,
+                    seq: i,
+                    accel_gal: a,
+                    status: 0,
+                },
+            );
         }
         e.handle_tick(t);
         while let Some(a) = e.poll_action() {
-            if let Action::SensorHealth { sensor_id, fault, t_ns } = a {
+            if let Action::SensorHealth {
+                sensor_id,
+                fault,
+                t_ns,
+            } = a
+            {
                 faults.push((sensor_id, fault, (t_ns - T0) as f64 / 1e9));
             }
         }
@@ -430,7 +536,10 @@ fn flat_line_sensor_stops_voting() {
     assert_eq!(faults.len(), 1, "{faults:?}");
     assert_eq!(faults[0].0, 2);
     assert_eq!(faults[0].1, Some(FaultKind::FlatLine));
-    assert!((faults[0].2 - 2.0).abs() < 0.02, "flat for flatline_s = 2 s: {faults:?}");
+    assert!(
+        (faults[0].2 - 2.0).abs() < 0.02,
+        "flat for flatline_s = 2 s: {faults:?}"
+    );
 }
 
 #[test]
@@ -443,17 +552,36 @@ fn duplicates_and_out_of_order_are_counted_not_double_voted() {
     for i in 0..300u32 {
         let t = ns(f64::from(i) / 100.0);
         let y = 60.0 * (2.0 * std::f64::consts::PI * 2.0 * f64::from(i) / 100.0).sin();
-        let s1 = AccelSample { t_ns: t, sensor_id: 1, seq: i, accel_gal: [0.0, y as f32, 0.0], status: 0 };
+        let s1 = AccelSample {
+            t_ns: t,
+            sensor_id: 1,
+            seq: i,
+            accel_gal: [0.0, y as f32, 0.0],
+            status: 0,
+        };
         e.handle_sample(t, &s1);
         e.handle_sample(t, &s1);
         if i > 2 {
             // And an old one, out of order.
-            let old = AccelSample { seq: i - 2, t_ns: t - 20_000_000, ..s1 };
+            let old = AccelSample {
+                seq: i - 2,
+                t_ns: t - 20_000_000,
+                ..s1
+            };
             e.handle_sample(t, &old);
         }
         for s in 2..=3u32 {
             let a = [noise(u64::from(i), s) as f32, 0.0, 0.0];
-            e.handle_sample(t, &AccelSample { t_ns: t, sensor_id: s, seq: i, accel_gal: a, status: 0 });
+            e.handle_sample(
+                t,
+                &AccelSample {
+                    t_ns: t,
+                    sensor_id: s,
+                    seq: i,
+                    accel_gal: a,
+                    status: 0,
+                },
+            );
         }
         while let Some(a) = e.poll_action() {
             raised |= matches!(a, Action::Alarm { alarm, .. } if alarm.state == AlarmState::Raised);
@@ -462,7 +590,11 @@ fn duplicates_and_out_of_order_are_counted_not_double_voted() {
     assert!(!raised);
     let c = e.counters();
     // Two stale samples per step never reach faulty_after_rejects = 5 in a row: no resync.
-    assert_eq!(c.rejected, 300 + 297, "duplicates and out-of-order samples are counted");
+    assert_eq!(
+        c.rejected,
+        300 + 297,
+        "duplicates and out-of-order samples are counted"
+    );
     assert_eq!(c.samples, 900);
 }
 
@@ -472,7 +604,16 @@ fn sequence_gaps_are_counted() {
     let mut e = Engine::new(&cfg, T0, 1);
     for (i, seq) in [0u32, 1, 2, 5, 6, u32::MAX, 0].iter().enumerate() {
         let t = ns(i as f64 / 100.0);
-        e.handle_sample(t, &AccelSample { t_ns: t, sensor_id: 1, seq: *seq, accel_gal: [0.1 * i as f32, 0.0, 0.0], status: 0 });
+        e.handle_sample(
+            t,
+            &AccelSample {
+                t_ns: t,
+                sensor_id: 1,
+                seq: *seq,
+                accel_gal: [0.1 * i as f32, 0.0, 0.0],
+                status: 0,
+            },
+        );
     }
     let c = e.counters();
     // 2→5 misses 2; 6→u32::MAX is "older" (wrapping difference ≥ 2^31): dropped; then 0 follows 6
@@ -493,12 +634,29 @@ fn restarted_sensor_is_resynchronised() {
         let seq = if i < 50 { 1000 + i } else { i - 50 };
         let t = ns(f64::from(i) / 100.0);
         let t_sample = if i < 50 { t } else { t - 10_000_000_000 };
-        let o = e.handle_sample(t, &AccelSample { t_ns: t_sample, sensor_id: 1, seq, accel_gal: [0.1 * (i % 5) as f32, 0.0, 0.0], status: 0 });
+        let o = e.handle_sample(
+            t,
+            &AccelSample {
+                t_ns: t_sample,
+                sensor_id: 1,
+                seq,
+                accel_gal: [0.1 * (i % 5) as f32, 0.0, 0.0],
+                status: 0,
+            },
+        );
         accepted += u32::from(o.accepted);
     }
     assert_eq!(accepted, 100 - 5);
     let resyncs = std::iter::from_fn(|| e.poll_action())
-        .filter(|a| matches!(a, Action::Health { kind: HealthKind::Resync, .. }))
+        .filter(|a| {
+            matches!(
+                a,
+                Action::Health {
+                    kind: HealthKind::Resync,
+                    ..
+                }
+            )
+        })
         .count();
     assert_eq!(resyncs, 1);
 }
@@ -515,7 +673,16 @@ fn saturated_sensor_still_votes_and_self_test_failure_does_not() {
     let mut e = Engine::new(&cfg, T0, 1);
     for i in 0..10u32 {
         let t = ns(f64::from(i) / 100.0);
-        e.handle_sample(t, &AccelSample { t_ns: t, sensor_id: 2, seq: i, accel_gal: [0.1 * i as f32, 0.0, 0.0], status: sample_status::SELF_TEST_FAILED });
+        e.handle_sample(
+            t,
+            &AccelSample {
+                t_ns: t,
+                sensor_id: 2,
+                seq: i,
+                accel_gal: [0.1 * i as f32, 0.0, 0.0],
+                status: sample_status::SELF_TEST_FAILED,
+            },
+        );
     }
     assert_eq!(e.status(ns(0.1)).healthy_sensors, 2);
 }
@@ -529,12 +696,30 @@ fn episodes_open_on_trigger_with_pre_buffer_and_close_after_post() {
     for i in 0..6000u32 {
         let t_s = f64::from(i) / 100.0;
         let t = ns(t_s);
-        let y = if (10.0..11.0).contains(&t_s) { 8.0 * (2.0 * std::f64::consts::PI * 2.0 * t_s).sin() } else { 0.3 * noise(u64::from(i), 1) };
-        e.handle_sample(t, &AccelSample { t_ns: t, sensor_id: 1, seq: i, accel_gal: [0.0, y as f32, 0.0], status: 0 });
+        let y = if (10.0..11.0).contains(&t_s) {
+            8.0 * (2.0 * std::f64::consts::PI * 2.0 * t_s).sin()
+        } else {
+            0.3 * noise(u64::from(i), 1)
+        };
+        e.handle_sample(
+            t,
+            &AccelSample {
+                t_ns: t,
+                sensor_id: 1,
+                seq: i,
+                accel_gal: [0.0, y as f32, 0.0],
+                status: 0,
+            },
+        );
         e.handle_tick(t);
         while let Some(a) = e.poll_action() {
             match a {
-                Action::EpisodeOpened { episode_id, t_ns, pre_from_ns, .. } => opened = Some((episode_id, t_ns, pre_from_ns)),
+                Action::EpisodeOpened {
+                    episode_id,
+                    t_ns,
+                    pre_from_ns,
+                    ..
+                } => opened = Some((episode_id, t_ns, pre_from_ns)),
                 Action::EpisodeClosed { episode_id, t_ns } => closed = Some((episode_id, t_ns)),
                 _ => {}
             }
@@ -558,7 +743,12 @@ fn same_inputs_give_identical_decisions() {
     let mut steps = reports(0.0, 30.0, 7, 300.0);
     for s in 1..=3 {
         steps.push(Step::Accel(0.0, 10.0, s, Shape::Noise(3.0)));
-        steps.push(Step::Accel(10.0, 14.0, s, Shape::Sine(45.0 + f64::from(s), 1.7)));
+        steps.push(Step::Accel(
+            10.0,
+            14.0,
+            s,
+            Shape::Sine(45.0 + f64::from(s), 1.7),
+        ));
         steps.push(Step::Accel(14.0, 30.0, s, Shape::Noise(3.0)));
     }
     let a = run(&cfg, &steps, 30.0);
@@ -567,20 +757,51 @@ fn same_inputs_give_identical_decisions() {
     assert_eq!(format!("{a:?}"), format!("{b:?}"));
 }
 
+/// One sample of a property run: the outcome, the threshold, whether the alarm was latched before,
+/// and the actions the sample produced.
+type PropStep = (SampleOutcome, f64, bool, Vec<Action>);
+
 /// A 1oo1 engine with a train at `speed_kmh` and an arbitrary trace on sensor 1.
-fn property_run(speed_kmh: f32, trace: &[(f32, f32)]) -> (Vec<(SampleOutcome, f64, bool, Vec<Action>)>, f64) {
+fn property_run(speed_kmh: f32, trace: &[(f32, f32)]) -> (Vec<PropStep>, f64) {
     let cfg = one_sensor(&[("lowpass_hz = 25.0\n", "")]);
     let mut e = Engine::new(&cfg, T0, 1);
-    e.handle_train(T0, &TrainReport { t_ns: T0, position_m: 0.0, train_id: 5, speed_kmh, flags: IN });
+    e.handle_train(
+        T0,
+        &TrainReport {
+            t_ns: T0,
+            position_m: 0.0,
+            train_id: 5,
+            speed_kmh,
+            flags: IN,
+        },
+    );
     while e.poll_action().is_some() {}
     let threshold = e.threshold_gal(5).unwrap();
     let mut out = Vec::new();
     for (i, &(x, y)) in trace.iter().enumerate() {
         let t = T0 + (i as u64 + 1) * 10_000_000;
         let latched_before = e.is_latched(5, 0);
-        let o = e.handle_sample(t, &AccelSample { t_ns: t, sensor_id: 1, seq: i as u32, accel_gal: [x, y, 0.0], status: 0 });
+        let o = e.handle_sample(
+            t,
+            &AccelSample {
+                t_ns: t,
+                sensor_id: 1,
+                seq: i as u32,
+                accel_gal: [x, y, 0.0],
+                status: 0,
+            },
+        );
         // Keep the train fresh.
-        e.handle_train(t, &TrainReport { t_ns: t, position_m: 0.0, train_id: 5, speed_kmh, flags: IN });
+        e.handle_train(
+            t,
+            &TrainReport {
+                t_ns: t,
+                position_m: 0.0,
+                train_id: 5,
+                speed_kmh,
+                flags: IN,
+            },
+        );
         let actions: Vec<Action> = std::iter::from_fn(|| e.poll_action()).collect();
         out.push((o, threshold, latched_before, actions));
     }
@@ -615,13 +836,14 @@ proptest! {
         let (steps, threshold) = property_run(speed, &trace);
         for (o, _, _, actions) in &steps {
             for a in actions {
-                if let Action::Alarm { alarm, cause } = a {
-                    if alarm.level == 0 && alarm.state == AlarmState::Raised {
-                        prop_assert_eq!(*cause, AlarmCause::Exceedance);
-                        prop_assert!(f64::from(alarm.pga_gal) >= alarm.threshold_gal as f64 - 1e-3,
-                            "raised at {} below {}", alarm.pga_gal, alarm.threshold_gal);
-                        prop_assert!(o.metric_gal >= threshold);
-                    }
+                if let Action::Alarm { alarm, cause } = a
+                    && alarm.level == 0
+                    && alarm.state == AlarmState::Raised
+                {
+                    prop_assert_eq!(*cause, AlarmCause::Exceedance);
+                    prop_assert!(f64::from(alarm.pga_gal) >= f64::from(alarm.threshold_gal) - 1e-3,
+                        "raised at {} below {}", alarm.pga_gal, alarm.threshold_gal);
+                    prop_assert!(o.metric_gal >= threshold);
                 }
             }
         }

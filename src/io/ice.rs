@@ -28,7 +28,10 @@ pub struct IceError {
 
 fn ice_err(what: impl Into<String>) -> impl FnOnce(&dyn Debug) -> IceError {
     let what = what.into();
-    move |e| IceError { what, detail: format!("{e:?}") }
+    move |e| IceError {
+        what,
+        detail: format!("{e:?}"),
+    }
 }
 
 macro_rules! ice {
@@ -74,13 +77,19 @@ pub struct Qos {
 
 impl From<&Iceoryx2Config> for Qos {
     fn from(c: &Iceoryx2Config) -> Self {
-        Qos { subscriber_buffer: c.subscriber_buffer, max_publishers: c.max_publishers }
+        Qos {
+            subscriber_buffer: c.subscriber_buffer,
+            max_publishers: c.max_publishers,
+        }
     }
 }
 
 impl Default for Qos {
     fn default() -> Self {
-        Qos { subscriber_buffer: 1024, max_publishers: 16 }
+        Qos {
+            subscriber_buffer: 1024,
+            max_publishers: 16,
+        }
     }
 }
 
@@ -97,7 +106,8 @@ pub fn node(name: &str) -> Result<Node<ipc::Service>, IceError> {
     )
 }
 
-type PubSub<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
+type PubSub<T> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
 type Event = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
 
 fn pubsub<T: Debug + ZeroCopySend + 'static>(
@@ -144,11 +154,22 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Input<T> {
         let service = pubsub::<T>(node, name, qos)?;
         let ev = event(node, name)?;
         let subscriber = ice!(
-            service.subscriber_builder().buffer_size(qos.subscriber_buffer).create(),
+            service
+                .subscriber_builder()
+                .buffer_size(qos.subscriber_buffer)
+                .create(),
             format!("create subscriber on {name}")
         )?;
-        let listener = ice!(ev.listener_builder().create(), format!("create listener on {name}"))?;
-        Ok(Input { _service: service, _event: ev, subscriber, listener })
+        let listener = ice!(
+            ev.listener_builder().create(),
+            format!("create listener on {name}")
+        )?;
+        Ok(Input {
+            _service: service,
+            _event: ev,
+            subscriber,
+            listener,
+        })
     }
 
     /// The next sample, copied out; `Ok(None)` when empty.
@@ -188,10 +209,20 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Output<T> {
     pub fn open(node: &Node<ipc::Service>, name: &str, qos: Qos) -> Result<Self, IceError> {
         let service = pubsub::<T>(node, name, qos)?;
         let ev = event(node, name)?;
-        let publisher =
-            ice!(service.publisher_builder().create(), format!("create publisher on {name}"))?;
-        let notifier = ice!(ev.notifier_builder().create(), format!("create notifier on {name}"))?;
-        Ok(Output { _service: service, _event: ev, publisher, notifier })
+        let publisher = ice!(
+            service.publisher_builder().create(),
+            format!("create publisher on {name}")
+        )?;
+        let notifier = ice!(
+            ev.notifier_builder().create(),
+            format!("create notifier on {name}")
+        )?;
+        Ok(Output {
+            _service: service,
+            _event: ev,
+            publisher,
+            notifier,
+        })
     }
 
     /// Sends one value without notifying.
@@ -226,7 +257,11 @@ pub struct DaemonPorts {
 
 impl DaemonPorts {
     /// Opens all four on this thread.
-    pub fn open(node: &Node<ipc::Service>, names: &ServiceNames, qos: Qos) -> Result<Self, IceError> {
+    pub fn open(
+        node: &Node<ipc::Service>,
+        names: &ServiceNames,
+        qos: Qos,
+    ) -> Result<Self, IceError> {
         Ok(DaemonPorts {
             accel: Input::open(node, &names.accel, qos)?,
             train: Input::open(node, &names.train, qos)?,

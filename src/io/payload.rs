@@ -124,7 +124,13 @@ impl From<AccelSample> for types::AccelSample {
 
 impl From<types::AccelSample> for AccelSample {
     fn from(s: types::AccelSample) -> Self {
-        AccelSample { t_ns: s.t_ns, sensor_id: s.sensor_id, seq: s.seq, accel_gal: s.accel_gal, status: s.status }
+        AccelSample {
+            t_ns: s.t_ns,
+            sensor_id: s.sensor_id,
+            seq: s.seq,
+            accel_gal: s.accel_gal,
+            status: s.status,
+        }
     }
 }
 
@@ -180,7 +186,11 @@ impl BrakeAlarm {
             train_id: self.train_id,
             sensor_id: self.sensor_id,
             level: self.level,
-            state: if self.state == 1 { AlarmState::Raised } else { AlarmState::Cleared },
+            state: if self.state == 1 {
+                AlarmState::Raised
+            } else {
+                AlarmState::Cleared
+            },
             pga_gal: self.pga_gal,
             threshold_gal: self.threshold_gal,
             speed_kmh: self.speed_kmh,
@@ -221,7 +231,10 @@ mod tests {
     /// The layouts third-party publishers rely on (README, "Payload layouts").
     #[test]
     fn abi_v1_layouts() {
-        assert_eq!((size_of::<AccelSample>(), align_of::<AccelSample>()), (32, 8));
+        assert_eq!(
+            (size_of::<AccelSample>(), align_of::<AccelSample>()),
+            (32, 8)
+        );
         assert_eq!(offset_of!(AccelSample, sensor_id), 8);
         assert_eq!(offset_of!(AccelSample, seq), 12);
         assert_eq!(offset_of!(AccelSample, accel_gal), 16);

@@ -1,5 +1,6 @@
 //! Helpers shared by the integration tests: unique iceoryx2 prefixes and test configs.
 #![allow(dead_code)]
+#![allow(clippy::unwrap_used)] // Test code: a panic is a failed test with its line.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU32, Ordering};
@@ -9,7 +10,11 @@ use railquake::config::{Config, DEFAULT_CONFIG_TOML};
 /// A service prefix no other test (or a real daemon) uses.
 pub fn unique_prefix(tag: &str) -> String {
     static N: AtomicU32 = AtomicU32::new(0);
-    format!("rqtest-{tag}-{}-{}", std::process::id(), N.fetch_add(1, Ordering::Relaxed))
+    format!(
+        "rqtest-{tag}-{}-{}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    )
 }
 
 /// The default config text with edits applied and the given prefix.
