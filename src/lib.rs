@@ -6,6 +6,9 @@
 
 pub mod alarm;
 pub mod config;
+pub mod demo;
 pub mod eat;
+pub mod io;
 pub mod record;
+pub mod service;
 pub mod types;
