@@ -60,6 +60,21 @@ enum Command {
         #[command(flatten)]
         config: ConfigArg,
     },
+    // --- record (issue 5): MCAP episodes ---
+    /// Summarise MCAP episode files (time range, sensors, trains, PGA, alarms with latency, gaps),
+    /// and optionally plot them and export their channels as CSV.
+    Inspect(railquake::record::cli::InspectArgs),
+    /// Replay a recorded episode. `--offline FILE`: straight into a fresh engine built from the
+    /// recorded config, printing its decisions and comparing them with the recorded alarms.
+    Replay {
+        /// The episode file to replay into the engine.
+        #[arg(long, value_name = "FILE")]
+        offline: PathBuf,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    // --- end record ---
     /// Validate a config and print what it resolves to, with the EAT(V) table in use.
     CheckConfig {
         #[command(flatten)]
@@ -165,6 +180,29 @@ fn real_main(cli: Cli) -> Result<(), Failure> {
             println!("reset sent to {}/reset", cfg.iceoryx2.service_prefix);
             Ok(())
         }
+        // --- record (issue 5) ---
+        Command::Inspect(args) => {
+            let mut out = std::io::stdout().lock();
+            match railquake::record::cli::inspect(&args, &mut out) {
+                Ok(_) => Ok(()),
+                Err(e @ railquake::record::RecordError::NoEpisodes { .. }) => Err(usage(e)),
+                Err(e) => Err(e.into()),
+            }
+        }
+        Command::Replay { offline, json } => {
+            let mut out = std::io::stdout().lock();
+            let report = railquake::record::replay::offline(&offline, &mut out, json)?;
+            if report.raises_identical {
+                Ok(())
+            } else {
+                Err(anyhow::anyhow!(
+                    "the replayed alarm raises differ from the recorded ones ({} differences)",
+                    report.mismatches.len()
+                )
+                .into())
+            }
+        }
+        // --- end record ---
         Command::CheckConfig { config, json } => {
             let cfg = load_config(&config)?;
             if json {

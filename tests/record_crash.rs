@@ -2,6 +2,7 @@
 //! with SIGKILL while the episode is open. The `.part` it leaves is readable up to the last flushed
 //! chunk (by our reader, by `inspect`, and by the official Python `mcap` package), and
 //! `recover_dir` turns it into a finished `-recovered.mcap` holding every flushed message.
+#![allow(clippy::unwrap_used)] // Test code: a panic is a failed test with its line.
 
 mod record_support;
 
@@ -19,7 +20,9 @@ const CHILD_ENV: &str = "RAILQUAKE_TEST_CRASH_CHILD_DIR";
 /// once; the parent below re-executes this binary with only this test selected.
 #[test]
 fn crash_child_entry_point() {
-    let Some(dir) = std::env::var_os(CHILD_ENV) else { return };
+    let Some(dir) = std::env::var_os(CHILD_ENV) else {
+        return;
+    };
     let dir = PathBuf::from(dir);
     let cfg = test_config();
     let mut settings = RecorderSettings::from_config(&cfg, "crash-test", T0);
@@ -27,8 +30,14 @@ fn crash_child_entry_point() {
     settings.flush_interval = Duration::from_millis(20);
     let (handle, _thread) = Recorder::spawn(settings).unwrap();
     // A quake that lasts past the end of the scenario: the episode is still open when we are killed.
-    let quake = Quake { start_s: 3.0, dur_s: 100.0, amp_gal: 60.0 };
-    run(&cfg, T0, 8.0, Some(250.0), &[quake], &mut |m| handle.send(m));
+    let quake = Quake {
+        start_s: 3.0,
+        dur_s: 100.0,
+        amp_gal: 60.0,
+    };
+    run(&cfg, T0, 8.0, Some(250.0), &[quake], &mut |m| {
+        handle.send(m)
+    });
     // Wait until everything written is also flushed, then say how much and wait to be killed.
     loop {
         let s = handle.stats();
@@ -49,7 +58,11 @@ fn venv_python() -> PathBuf {
         .map(PathBuf::from)
         .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv"));
     let py = venv.join("bin").join("python");
-    assert!(py.exists(), "no Python virtualenv at {} (see tests/python/requirements.txt)", venv.display());
+    assert!(
+        py.exists(),
+        "no Python virtualenv at {} (see tests/python/requirements.txt)",
+        venv.display()
+    );
     py
 }
 
@@ -57,9 +70,17 @@ fn python_check(expected: serde_json::Value, dir: &Path) -> String {
     let path = dir.join("expected.json");
     std::fs::write(&path, serde_json::to_vec(&expected).unwrap()).unwrap();
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/check_episode.py");
-    let res = Command::new(venv_python()).arg(script).arg(&path).output().unwrap();
+    let res = Command::new(venv_python())
+        .arg(script)
+        .arg(&path)
+        .output()
+        .unwrap();
     let out = String::from_utf8_lossy(&res.stdout).into_owned();
-    assert!(res.status.success(), "{out}\n{}", String::from_utf8_lossy(&res.stderr));
+    assert!(
+        res.status.success(),
+        "{out}\n{}",
+        String::from_utf8_lossy(&res.stderr)
+    );
     out
 }
 
@@ -69,7 +90,12 @@ fn kill_9_mid_episode_leaves_a_readable_part_that_recovery_finishes() {
     let dir = tmp.path().join("episodes");
     std::fs::create_dir_all(&dir).unwrap();
     let mut child = Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", "crash_child_entry_point", "--nocapture", "--test-threads=1"])
+        .args([
+            "--exact",
+            "crash_child_entry_point",
+            "--nocapture",
+            "--test-threads=1",
+        ])
         .env(CHILD_ENV, &dir)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
@@ -104,10 +130,26 @@ fn kill_9_mid_episode_leaves_a_readable_part_that_recovery_finishes() {
     assert!(ep.messages.iter().any(|m| &*m.topic == "/alarm"));
     assert_eq!(ep.meta("railquake", "software_version"), Some("crash-test"));
     let mut text = Vec::new();
-    cli::inspect(&cli::InspectArgs { path: part.clone(), json: false, plot: None, csv: None }, &mut text).unwrap();
+    cli::inspect(
+        &cli::InspectArgs {
+            path: part.clone(),
+            json: false,
+            plot: None,
+            csv: None,
+        },
+        &mut text,
+    )
+    .unwrap();
     let text = String::from_utf8(text).unwrap();
-    assert!(text.contains("TRUNCATED") && text.contains("alarm     raised"), "{text}");
-    let accel_1 = ep.messages.iter().filter(|m| &*m.topic == "/accel/1").count();
+    assert!(
+        text.contains("TRUNCATED") && text.contains("alarm     raised"),
+        "{text}"
+    );
+    let accel_1 = ep
+        .messages
+        .iter()
+        .filter(|m| &*m.topic == "/accel/1")
+        .count();
     python_check(
         serde_json::json!({
             "file": part, "truncated": true, "min_counts": {"/accel/1": accel_1, "/alarm": 1},
@@ -131,11 +173,17 @@ fn kill_9_mid_episode_leaves_a_readable_part_that_recovery_finishes() {
     assert!(rec.complete && rec.stopped_by.is_none());
     assert_eq!(rec.messages.len(), flushed);
     for (a, b) in rec.messages.iter().zip(&ep.messages) {
-        assert_eq!((&a.topic, a.log_time, a.publish_time, &a.data), (&b.topic, b.log_time, b.publish_time, &b.data));
+        assert_eq!(
+            (&a.topic, a.log_time, a.publish_time, &a.data),
+            (&b.topic, b.log_time, b.publish_time, &b.data)
+        );
     }
     assert_eq!(rec.metadata["railquake"], ep.metadata["railquake"]);
     assert_eq!(rec.metadata["config"], ep.metadata["config"]);
-    assert_eq!(rec.meta("recovered", "messages"), Some(flushed.to_string().as_str()));
+    assert_eq!(
+        rec.meta("recovered", "messages"),
+        Some(flushed.to_string().as_str())
+    );
     // The official reader sees a finished file with the same counts.
     let mut counts = std::collections::BTreeMap::<String, u64>::new();
     for m in &ep.messages {

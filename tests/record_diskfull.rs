@@ -3,6 +3,7 @@
 //! disk). The alarm path keeps deciding and publishing exactly the alarms of a run without a
 //! recorder; the recorder reports the errors (ERROR log, counters) and, once the limit is lifted
 //! ("space freed"), records the next episode normally. Afterwards every file is readable.
+#![allow(clippy::unwrap_used)] // Test code: a panic is a failed test with its line.
 
 mod record_support;
 
@@ -17,15 +18,26 @@ use record_support::{Quake, T0, run, test_config};
 
 const CHILD_ENV: &str = "RAILQUAKE_TEST_DISKFULL_CHILD_DIR";
 const QUAKES: [Quake; 2] = [
-    Quake { start_s: 3.0, dur_s: 8.0, amp_gal: 60.0 },
-    Quake { start_s: 25.0, dur_s: 2.0, amp_gal: 80.0 },
+    Quake {
+        start_s: 3.0,
+        dur_s: 8.0,
+        amp_gal: 60.0,
+    },
+    Quake {
+        start_s: 25.0,
+        dur_s: 2.0,
+        amp_gal: 80.0,
+    },
 ];
 /// Virtual time (inside episode 1, during the first quake) at which the child waits for the first
 /// write error, lifts the limit, and waits for the recorder's retry to succeed.
 const LIFT_AT_S: f64 = 6.0;
 
 fn set_fsize_limit(bytes: libc::rlim_t) {
-    let lim = libc::rlimit { rlim_cur: bytes, rlim_max: libc::RLIM_INFINITY };
+    let lim = libc::rlimit {
+        rlim_cur: bytes,
+        rlim_max: libc::RLIM_INFINITY,
+    };
     // SAFETY: plain syscall on a valid struct.
     assert_eq!(unsafe { libc::setrlimit(libc::RLIMIT_FSIZE, &lim) }, 0);
 }
@@ -34,8 +46,13 @@ fn set_fsize_limit(bytes: libc::rlim_t) {
 /// this test selected and the env var set).
 #[test]
 fn diskfull_child_entry_point() {
-    let Some(dir) = std::env::var_os(CHILD_ENV) else { return };
-    tracing_subscriber::fmt().with_writer(std::io::stderr).with_ansi(false).init();
+    let Some(dir) = std::env::var_os(CHILD_ENV) else {
+        return;
+    };
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_ansi(false)
+        .init();
     // SAFETY: ignoring a signal; no handler code runs.
     unsafe { libc::signal(libc::SIGXFSZ, libc::SIG_IGN) };
     set_fsize_limit(16 * 1024);
@@ -71,7 +88,16 @@ fn diskfull_child_entry_point() {
     let published: Vec<_> = out
         .published
         .iter()
-        .map(|a| (a.episode_id, a.train_id, a.level, a.state as u32, a.sample_t_ns, a.pga_gal.to_bits()))
+        .map(|a| {
+            (
+                a.episode_id,
+                a.train_id,
+                a.level,
+                a.state as u32,
+                a.sample_t_ns,
+                a.pga_gal.to_bits(),
+            )
+        })
         .collect();
     println!(
         "RESULT {}",
@@ -87,21 +113,45 @@ fn disk_full_loses_recording_not_alarms_and_recovers() {
     let want: Vec<serde_json::Value> = reference
         .published
         .iter()
-        .map(|a| serde_json::json!([a.episode_id, a.train_id, a.level, a.state as u32, a.sample_t_ns, a.pga_gal.to_bits()]))
+        .map(|a| {
+            serde_json::json!([
+                a.episode_id,
+                a.train_id,
+                a.level,
+                a.state as u32,
+                a.sample_t_ns,
+                a.pga_gal.to_bits()
+            ])
+        })
         .collect();
-    assert!(reference.published.iter().filter(|a| a.state == AlarmState::Raised).count() >= 2);
+    assert!(
+        reference
+            .published
+            .iter()
+            .filter(|a| a.state == AlarmState::Raised)
+            .count()
+            >= 2
+    );
 
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("episodes");
     let res = Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", "diskfull_child_entry_point", "--nocapture", "--test-threads=1"])
+        .args([
+            "--exact",
+            "diskfull_child_entry_point",
+            "--nocapture",
+            "--test-threads=1",
+        ])
         .env(CHILD_ENV, &dir)
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&res.stdout);
     let stderr = String::from_utf8_lossy(&res.stderr);
     assert!(res.status.success(), "child failed:\n{stdout}\n{stderr}");
-    let line = stdout.lines().find_map(|l| l.split_once("RESULT ").map(|(_, r)| r)).unwrap_or_else(|| panic!("no child result:\n{stdout}\n{stderr}"));
+    let line = stdout
+        .lines()
+        .find_map(|l| l.split_once("RESULT ").map(|(_, r)| r))
+        .unwrap_or_else(|| panic!("no child result:\n{stdout}\n{stderr}"));
     let v: serde_json::Value = serde_json::from_str(line).unwrap();
 
     // The alarm path did not notice: the same alarms, at the same samples, with the same PGA.
@@ -110,14 +160,25 @@ fn disk_full_loses_recording_not_alarms_and_recovers() {
     assert!(v["stats"]["write_errors"].as_u64().unwrap() >= 1, "{v}");
     assert!(v["stats"]["unwritten_msgs"].as_u64().unwrap() >= 1, "{v}");
     assert_eq!(v["stats"]["dropped_msgs"], 0);
-    assert!(stderr.contains("ERROR") && stderr.contains("episode recording failed"), "{stderr}");
+    assert!(
+        stderr.contains("ERROR") && stderr.contains("episode recording failed"),
+        "{stderr}"
+    );
     assert!(stderr.contains("File too large"), "{stderr}");
 
     // Episode 1 went on in a continuation file once writing worked again: it repeats the last
     // pre_s of the ring and holds the rest of the episode, up to its close.
-    let cont = dir.read_dir().unwrap().map(|e| e.unwrap().path()).find(|p| {
-        p.file_name().unwrap().to_str().unwrap().ends_with("-1-cont1.mcap")
-    });
+    let cont = dir
+        .read_dir()
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| {
+            p.file_name()
+                .unwrap()
+                .to_str()
+                .unwrap()
+                .ends_with("-1-cont1.mcap")
+        });
     let cont = read_episode(&cont.expect("continuation file of episode 1")).unwrap();
     assert!(cont.complete);
     assert_eq!(cont.meta("railquake", "file_index"), Some("2"));
@@ -138,15 +199,25 @@ fn disk_full_loses_recording_not_alarms_and_recovers() {
         .map(|a| a.sample_t_ns)
         .collect();
     assert_eq!(cont_clears, want_clears);
-    let accel = cont.messages.iter().filter(|m| m.topic.starts_with("/accel/"));
+    let accel = cont
+        .messages
+        .iter()
+        .filter(|m| m.topic.starts_with("/accel/"));
     // The ring holds pre_s before the last message received before the pause (one period early).
-    assert!(accel.clone().all(|m| m.log_time + 2_010_000_000 >= lift_ns), "at most pre_s before the retry");
+    assert!(
+        accel.clone().all(|m| m.log_time + 2_010_000_000 >= lift_ns),
+        "at most pre_s before the retry"
+    );
     assert!(accel.count() > 0);
     assert!(cont.messages.iter().any(|m| &*m.topic == "/episode"));
 
     // Episode 2 came after the space was freed: recorded completely, with its alarms.
-    let files: Vec<PathBuf> =
-        v["files"].as_array().unwrap().iter().map(|f| PathBuf::from(f.as_str().unwrap())).collect();
+    let files: Vec<PathBuf> = v["files"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| PathBuf::from(f.as_str().unwrap()))
+        .collect();
     let ep2 = files
         .iter()
         .map(|f| read_episode(f).unwrap())

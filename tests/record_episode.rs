@@ -2,6 +2,7 @@
 //! pre-trigger buffer, the channels and metadata of DESIGN.md §4, read back by our reader, by
 //! `inspect` (summary, JSON, plot, CSV) and by the official Python `mcap` package; and deterministic
 //! offline replay.
+#![allow(clippy::unwrap_used)] // Test code: a panic is a failed test with its line.
 
 mod record_support;
 
@@ -9,25 +10,32 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use railquake::record::reader::{Decoded, read_episode};
-use railquake::record::{Recorder, RecorderSettings, RecordMsg, cli, replay};
+use railquake::record::{RecordMsg, Recorder, RecorderSettings, cli, replay};
 use railquake::types::AlarmState;
 use record_support::{Outcome, Quake, T0, episodes, expected_counts, run, test_config};
 
-const QUAKE: Quake = Quake { start_s: 6.0, dur_s: 2.0, amp_gal: 60.0 };
+const QUAKE: Quake = Quake {
+    start_s: 6.0,
+    dur_s: 2.0,
+    amp_gal: 60.0,
+};
 
 /// Runs the scenario through a real recorder into `dir`; returns what was sent and the files.
-fn record(dir: &Path, engine_start_ns: u64, speed: Option<f32>, total_s: f64) -> (Outcome, Vec<PathBuf>) {
+fn record(
+    dir: &Path,
+    engine_start_ns: u64,
+    speed: Option<f32>,
+    total_s: f64,
+) -> (Outcome, Vec<PathBuf>) {
     let cfg = test_config();
     let mut settings = RecorderSettings::from_config(&cfg, "test-0.1", engine_start_ns);
     settings.dir = dir.to_owned();
     let (handle, thread) = Recorder::spawn(settings).unwrap();
     let out = run(&cfg, engine_start_ns, total_s, speed, &[QUAKE], &mut |m| {
-        // A generous queue and a fast consumer, but the handle never blocks: retry instead of
-        // dropping, so the counts below are exact.
+        // The queue (65 536) holds the whole scenario, so nothing is dropped and the counts
+        // below are exact.
         handle.send(m);
-        while handle.stats().dropped_msgs > 0 {
-            panic!("the test queue overflowed");
-        }
+        assert_eq!(handle.stats().dropped_msgs, 0, "the test queue overflowed");
     });
     handle.send(RecordMsg::Shutdown);
     let summary = thread.join().unwrap();
@@ -54,9 +62,17 @@ fn one_file_per_episode_with_pre_trigger_buffer_channels_and_metadata() {
     assert_eq!(name, format!("20261212T080006Z-{id}.mcap"));
     assert!(open_rx - pre_from == 2_000_000_000, "pre_s = 2");
     // No .part left.
-    let parts: Vec<_> = std::fs::read_dir(dir.path()).unwrap().filter(|e| {
-        e.as_ref().unwrap().path().to_str().unwrap().ends_with(".part")
-    }).collect();
+    let parts: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .path()
+                .to_str()
+                .unwrap()
+                .ends_with(".part")
+        })
+        .collect();
     assert!(parts.is_empty());
 
     let ep = read_episode(&files[0]).unwrap();
@@ -67,11 +83,24 @@ fn one_file_per_episode_with_pre_trigger_buffer_channels_and_metadata() {
     }
     let want = expected_counts(&out.sent, pre_from, close);
     assert_eq!(got, want);
-    for t in ["/accel/1", "/accel/2", "/accel/3", "/pga/1", "/train/7", "/threshold/7", "/alarm", "/episode"] {
+    for t in [
+        "/accel/1",
+        "/accel/2",
+        "/accel/3",
+        "/pga/1",
+        "/train/7",
+        "/threshold/7",
+        "/alarm",
+        "/episode",
+    ] {
         assert!(got.contains_key(t), "missing {t}");
     }
     // The pre-trigger buffer holds pre_s of quiet samples before the trigger.
-    let first_accel = ep.messages.iter().find(|m| &*m.topic == "/accel/1").unwrap();
+    let first_accel = ep
+        .messages
+        .iter()
+        .find(|m| &*m.topic == "/accel/1")
+        .unwrap();
     assert!(first_accel.log_time >= pre_from && first_accel.log_time < pre_from + 20_000_000);
     // Log time = receive time, publish time = sample time.
     assert_eq!(first_accel.log_time - first_accel.publish_time, 100_000);
@@ -81,13 +110,26 @@ fn one_file_per_episode_with_pre_trigger_buffer_channels_and_metadata() {
         .decoded()
         .unwrap()
         .into_iter()
-        .filter_map(|(_, d)| if let Decoded::Alarm(a) = d { Some(a) } else { None })
+        .filter_map(|(_, d)| {
+            if let Decoded::Alarm(a) = d {
+                Some(a)
+            } else {
+                None
+            }
+        })
         .collect();
-    let published: Vec<_> = out.published.iter().filter(|a| a.episode_id == id).collect();
+    let published: Vec<_> = out
+        .published
+        .iter()
+        .filter(|a| a.episode_id == id)
+        .collect();
     assert!(published.iter().any(|a| a.state == AlarmState::Raised));
     assert_eq!(recorded.len(), published.len());
     for (r, p) in recorded.iter().zip(&published) {
-        assert_eq!((r.train_id, r.level, r.sample_t_ns, r.t_ns), (p.train_id, p.level, p.sample_t_ns, p.t_ns));
+        assert_eq!(
+            (r.train_id, r.level, r.sample_t_ns, r.t_ns),
+            (p.train_id, p.level, p.sample_t_ns, p.t_ns)
+        );
         assert_eq!(r.pga_gal.to_bits(), p.pga_gal.to_bits());
         assert_eq!(r.latency_ns, p.t_ns - p.sample_t_ns);
     }
@@ -95,10 +137,17 @@ fn one_file_per_episode_with_pre_trigger_buffer_channels_and_metadata() {
     // Metadata.
     let cfg = test_config();
     assert_eq!(ep.meta("railquake", "software_version"), Some("test-0.1"));
-    assert_eq!(ep.meta("railquake", "config_hash"), Some(format!("{:016x}", cfg.config_hash).as_str()));
+    assert_eq!(
+        ep.meta("railquake", "config_hash"),
+        Some(format!("{:016x}", cfg.config_hash).as_str())
+    );
     assert_eq!(ep.meta("config", "text"), Some(cfg.text.as_str()));
-    assert_eq!(ep.meta("railquake", "episode_id"), Some(id.to_string().as_str()));
-    let eat: serde_json::Value = serde_json::from_str(ep.meta("eat", "table_json").unwrap()).unwrap();
+    assert_eq!(
+        ep.meta("railquake", "episode_id"),
+        Some(id.to_string().as_str())
+    );
+    let eat: serde_json::Value =
+        serde_json::from_str(ep.meta("eat", "table_json").unwrap()).unwrap();
     assert_eq!(eat["source"], "paper");
     assert!(ep.metadata["eat"].contains_key("cache_key"));
 }
@@ -109,12 +158,26 @@ fn inspect_summarises_plots_and_exports() {
     let (out, files) = record(dir.path(), T0, Some(300.0), 14.0);
     let png = dir.path().join("plot.png");
     let csv = dir.path().join("csv");
-    let args = cli::InspectArgs { path: files[0].clone(), json: true, plot: Some(png.clone()), csv: Some(csv.clone()) };
+    let args = cli::InspectArgs {
+        path: files[0].clone(),
+        json: true,
+        plot: Some(png.clone()),
+        csv: Some(csv.clone()),
+    };
     let mut buf = Vec::new();
     cli::inspect(&args, &mut buf).unwrap();
     let v: serde_json::Value = serde_json::from_slice(&buf).unwrap();
     let e = &v["episodes"][0];
-    for key in ["file", "start_t_ns", "end_t_ns", "sensors", "trains", "alarms", "gaps", "config_hash"] {
+    for key in [
+        "file",
+        "start_t_ns",
+        "end_t_ns",
+        "sensors",
+        "trains",
+        "alarms",
+        "gaps",
+        "config_hash",
+    ] {
         assert!(!e[key].is_null(), "{key} missing in {e}");
     }
     assert_eq!(e["sensors"].as_array().unwrap().len(), 3);
@@ -123,15 +186,32 @@ fn inspect_summarises_plots_and_exports() {
     // The 60 Gal lateral sine, high-passed: PGA close to 60 Gal.
     let pga = s1["pga_gal"].as_f64().unwrap();
     assert!((50.0..65.0).contains(&pga), "{pga}");
-    let raises: Vec<_> = e["alarms"].as_array().unwrap().iter().filter(|a| a["state"] == "raised").collect();
-    let published_raises = out.published.iter().filter(|a| a.state == AlarmState::Raised).count();
+    let raises: Vec<_> = e["alarms"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|a| a["state"] == "raised")
+        .collect();
+    let published_raises = out
+        .published
+        .iter()
+        .filter(|a| a.state == AlarmState::Raised)
+        .count();
     assert_eq!(raises.len(), published_raises);
     for a in &raises {
-        for key in ["train_id", "level", "pga_gal", "threshold_gal", "sample_t_ns", "t_ns"] {
+        for key in [
+            "train_id",
+            "level",
+            "pga_gal",
+            "threshold_gal",
+            "sample_t_ns",
+            "t_ns",
+        ] {
             assert!(!a[key].is_null(), "{key}");
         }
         // Received 100 µs after the sample (plus 1 µs per sensor), published 40 µs later.
-        let want_ms = (a["t_ns"].as_u64().unwrap() - a["sample_t_ns"].as_u64().unwrap()) as f64 / 1e6;
+        let want_ms =
+            (a["t_ns"].as_u64().unwrap() - a["sample_t_ns"].as_u64().unwrap()) as f64 / 1e6;
         assert_eq!(a["latency_ms"].as_f64().unwrap(), want_ms);
         assert!((0.14..0.15).contains(&want_ms), "{want_ms}");
     }
@@ -144,16 +224,34 @@ fn inspect_summarises_plots_and_exports() {
     let stem = files[0].file_stem().unwrap().to_str().unwrap();
     let accel_csv = std::fs::read_to_string(csv.join(stem).join("accel_1.csv")).unwrap();
     let mut lines = accel_csv.lines();
-    assert_eq!(lines.next().unwrap(), "log_time_ns,publish_time_ns,accel_gal_0,accel_gal_1,accel_gal_2,sensor_id,seq,status,t_ns");
+    assert_eq!(
+        lines.next().unwrap(),
+        "log_time_ns,publish_time_ns,accel_gal_0,accel_gal_1,accel_gal_2,sensor_id,seq,status,t_ns"
+    );
     let (id, pre_from, _, close) = episodes(&out.sent)[0];
     let _ = id;
-    assert_eq!(lines.count() as u64, expected_counts(&out.sent, pre_from, close.unwrap())["/accel/1"]);
+    assert_eq!(
+        lines.count() as u64,
+        expected_counts(&out.sent, pre_from, close.unwrap())["/accel/1"]
+    );
 
     // Text output names the file and the alarms.
     let mut text = Vec::new();
-    cli::inspect(&cli::InspectArgs { path: dir.path().to_owned(), json: false, plot: None, csv: None }, &mut text).unwrap();
+    cli::inspect(
+        &cli::InspectArgs {
+            path: dir.path().to_owned(),
+            json: false,
+            plot: None,
+            csv: None,
+        },
+        &mut text,
+    )
+    .unwrap();
     let text = String::from_utf8(text).unwrap();
-    assert!(text.contains("alarm     raised") && text.contains("[complete]"), "{text}");
+    assert!(
+        text.contains("alarm     raised") && text.contains("[complete]"),
+        "{text}"
+    );
 }
 
 /// The Python interpreter of the test virtualenv (`RAILQUAKE_VENV`, default `.venv`).
@@ -179,10 +277,21 @@ fn official_python_mcap_reader_agrees() {
     let counts = expected_counts(&out.sent, pre_from, close);
     // The snapshot before the buffer: the last train report and threshold of train 7.
     let before = |f: &dyn Fn(&RecordMsg) -> bool| {
-        out.sent.iter().filter(|m| f(m) && m.rx_ns().unwrap() < pre_from).map(|m| m.rx_ns().unwrap()).last().unwrap()
+        out.sent
+            .iter()
+            .filter(|m| f(m) && m.rx_ns().unwrap() < pre_from)
+            .map(|m| m.rx_ns().unwrap())
+            .last()
+            .unwrap()
     };
     let first_log = before(&|m| matches!(m, RecordMsg::Train { .. })).min(before(&|m| {
-        matches!(m, RecordMsg::Action { action: railquake::alarm::Action::Threshold { .. }, .. })
+        matches!(
+            m,
+            RecordMsg::Action {
+                action: railquake::alarm::Action::Threshold { .. },
+                ..
+            }
+        )
     }));
     let cfg = test_config();
     let expected = serde_json::json!({
@@ -201,9 +310,17 @@ fn official_python_mcap_reader_agrees() {
     let exp_path = dir.path().join("expected.json");
     std::fs::write(&exp_path, serde_json::to_vec(&expected).unwrap()).unwrap();
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/check_episode.py");
-    let res = std::process::Command::new(venv_python()).arg(&script).arg(&exp_path).output().unwrap();
+    let res = std::process::Command::new(venv_python())
+        .arg(&script)
+        .arg(&exp_path)
+        .output()
+        .unwrap();
     let stdout = String::from_utf8_lossy(&res.stdout);
-    assert!(res.status.success(), "python check failed:\n{stdout}\n{}", String::from_utf8_lossy(&res.stderr));
+    assert!(
+        res.status.success(),
+        "python check failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&res.stderr)
+    );
     assert!(stdout.contains("OK"), "{stdout}");
 }
 
@@ -217,8 +334,14 @@ fn offline_replay_is_bit_identical_when_the_file_covers_the_engine_start() {
     let mut settings = RecorderSettings::from_config(&cfg, "test", start);
     settings.dir = dir.path().to_owned();
     let (handle, thread) = Recorder::spawn(settings).unwrap();
-    let quake = Quake { start_s: 1.5, dur_s: 2.0, amp_gal: 60.0 };
-    let out = run(&cfg, start, 9.0, Some(300.0), &[quake], &mut |m| handle.send(m));
+    let quake = Quake {
+        start_s: 1.5,
+        dur_s: 2.0,
+        amp_gal: 60.0,
+    };
+    let out = run(&cfg, start, 9.0, Some(300.0), &[quake], &mut |m| {
+        handle.send(m)
+    });
     handle.send(RecordMsg::Shutdown);
     let files = thread.join().unwrap().files;
     assert_eq!(files.len(), 1);
@@ -231,8 +354,15 @@ fn offline_replay_is_bit_identical_when_the_file_covers_the_engine_start() {
     assert!(r.all_identical, "{text}");
     assert_eq!(r.recorded_alarms, r.replayed_alarms);
     assert!(text.contains("IDENTICAL"));
-    let published = out.published.iter().filter(|a| a.state == AlarmState::Raised).count();
-    assert_eq!(r.replayed_alarms.iter().filter(|a| a.state == 1).count(), published);
+    let published = out
+        .published
+        .iter()
+        .filter(|a| a.state == AlarmState::Raised)
+        .count();
+    assert_eq!(
+        r.replayed_alarms.iter().filter(|a| a.state == 1).count(),
+        published
+    );
 }
 
 #[test]
@@ -251,7 +381,10 @@ fn offline_replay_after_a_long_run_raises_the_same_alarms() {
     assert!(!rec.is_empty());
     assert_eq!(rec.len(), rep.len(), "{:?}", r.mismatches);
     for (a, b) in rec.iter().zip(&rep) {
-        assert_eq!((a.train_id, a.level, a.state, a.sample_t_ns, a.sensor_id), (b.train_id, b.level, b.state, b.sample_t_ns, b.sensor_id));
+        assert_eq!(
+            (a.train_id, a.level, a.state, a.sample_t_ns, a.sensor_id),
+            (b.train_id, b.level, b.state, b.sample_t_ns, b.sensor_id)
+        );
         assert_eq!(a.threshold_gal.to_bits(), b.threshold_gal.to_bits());
         // exp(−2π·0.1 Hz·2 s) = 0.28 of a sub-Gal filter state: well under 0.5 Gal.
         assert!((a.pga_gal - b.pga_gal).abs() < 0.5, "{a:?} {b:?}");

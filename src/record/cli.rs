@@ -39,12 +39,17 @@ pub struct OfflineReplayArgs {
 
 fn stem(p: &Path) -> String {
     let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("episode");
-    name.trim_end_matches(".part").trim_end_matches(".mcap").to_owned()
+    name.trim_end_matches(".part")
+        .trim_end_matches(".mcap")
+        .to_owned()
 }
 
 /// Runs `inspect`: writes the summary (text or JSON) to `out`, and the plot and CSV files if asked.
 /// Returns the summaries.
-pub fn inspect(args: &InspectArgs, out: &mut dyn Write) -> Result<Vec<EpisodeSummary>, RecordError> {
+pub fn inspect(
+    args: &InspectArgs,
+    out: &mut dyn Write,
+) -> Result<Vec<EpisodeSummary>, RecordError> {
     let paths = episode_paths(&args.path)?;
     let mut summaries = Vec::new();
     let several = paths.len() > 1;
@@ -66,14 +71,20 @@ pub fn inspect(args: &InspectArgs, out: &mut dyn Write) -> Result<Vec<EpisodeSum
         if let Some(dir) = &args.csv {
             let files = super::csv::export(&ep, &dir.join(stem(p)))?;
             if !args.json {
-                writeln!(out, "csv: {} files in {}", files.len(), dir.join(stem(p)).display())
-                    .map_err(RecordError::Output)?;
+                writeln!(
+                    out,
+                    "csv: {} files in {}",
+                    files.len(),
+                    dir.join(stem(p)).display()
+                )
+                .map_err(RecordError::Output)?;
             }
         }
     }
     if args.json {
         let v = serde_json::json!({ "episodes": summaries });
-        let text = serde_json::to_string_pretty(&v).map_err(|e| RecordError::Output(std::io::Error::other(e)))?;
+        let text = serde_json::to_string_pretty(&v)
+            .map_err(|e| RecordError::Output(std::io::Error::other(e)))?;
         writeln!(out, "{text}").map_err(RecordError::Output)?;
     } else {
         for s in &summaries {

@@ -241,12 +241,20 @@ pub fn render_text(s: &EpisodeSummary) -> String {
     let state = if s.complete {
         "complete".to_owned()
     } else {
-        format!("TRUNCATED ({})", s.truncated_by.as_deref().unwrap_or("no summary"))
+        format!(
+            "TRUNCATED ({})",
+            s.truncated_by.as_deref().unwrap_or("no summary")
+        )
     };
     let id = s.episode_id.map_or("?".to_owned(), |i| i.to_string());
     let _ = writeln!(o, "episode {id}  {}  [{state}]", s.file);
     let dur_s = s.end_t_ns.saturating_sub(s.start_t_ns) as f64 / 1e9;
-    let _ = writeln!(o, "  time      {} .. {} ({dur_s:.3} s)", utc(s.start_t_ns), utc(s.end_t_ns));
+    let _ = writeln!(
+        o,
+        "  time      {} .. {} ({dur_s:.3} s)",
+        utc(s.start_t_ns),
+        utc(s.end_t_ns)
+    );
     if let Some(t) = s.trigger_t_ns {
         let _ = writeln!(o, "  trigger   {}", utc(t));
     }
@@ -255,19 +263,41 @@ pub fn render_text(s: &EpisodeSummary) -> String {
         "  config    hash {}  software {}  EAT cache key {}",
         s.config_hash.as_deref().unwrap_or("?"),
         s.software_version.as_deref().unwrap_or("?"),
-        s.eat_cache_key.as_deref().filter(|k| !k.is_empty()).unwrap_or("-")
+        s.eat_cache_key
+            .as_deref()
+            .filter(|k| !k.is_empty())
+            .unwrap_or("-")
     );
-    let _ = writeln!(o, "  messages  {} on {} channels", s.messages, s.channels.len());
-    let _ = writeln!(o, "  sensors   {:>6} {:>9} {:>9} {:>10}", "id", "samples", "rejected", "PGA Gal");
+    let _ = writeln!(
+        o,
+        "  messages  {} on {} channels",
+        s.messages,
+        s.channels.len()
+    );
+    let _ = writeln!(
+        o,
+        "  sensors   {:>6} {:>9} {:>9} {:>10}",
+        "id", "samples", "rejected", "PGA Gal"
+    );
     for x in &s.sensors {
-        let _ = writeln!(o, "            {:>6} {:>9} {:>9} {:>10.2}", x.id, x.samples, x.rejected, x.pga_gal);
+        let _ = writeln!(
+            o,
+            "            {:>6} {:>9} {:>9} {:>10.2}",
+            x.id, x.samples, x.rejected, x.pga_gal
+        );
     }
     if s.trains.is_empty() {
         let _ = writeln!(o, "  trains    none");
     } else {
-        let _ = writeln!(o, "  trains    {:>6} {:>9} {:>16} {:>14}", "id", "reports", "speed km/h", "min EAT Gal");
+        let _ = writeln!(
+            o,
+            "  trains    {:>6} {:>9} {:>16} {:>14}",
+            "id", "reports", "speed km/h", "min EAT Gal"
+        );
         for t in &s.trains {
-            let th = t.min_threshold_gal.map_or("-".to_owned(), |g| format!("{g:.2}"));
+            let th = t
+                .min_threshold_gal
+                .map_or("-".to_owned(), |g| format!("{g:.2}"));
             let _ = writeln!(
                 o,
                 "            {:>6} {:>9} {:>7.1} .. {:>5.1} {:>14}",
@@ -279,15 +309,30 @@ pub fn render_text(s: &EpisodeSummary) -> String {
         let _ = writeln!(o, "  alarms    none");
     }
     for a in &s.alarms {
-        let who = if a.train_id == 0 { "section".to_owned() } else { format!("train {}", a.train_id) };
+        let who = if a.train_id == 0 {
+            "section".to_owned()
+        } else {
+            format!("train {}", a.train_id)
+        };
         let _ = writeln!(
             o,
             "  alarm     {} {who} level {} ({}) PGA {:.2} Gal vs {:.2} Gal at {:.1} km/h, sensor {}, sample {}, latency {:.3} ms",
-            a.state, a.level, a.cause, a.pga_gal, a.threshold_gal, a.speed_kmh, a.sensor_id,
-            utc(a.sample_t_ns), a.latency_ms
+            a.state,
+            a.level,
+            a.cause,
+            a.pga_gal,
+            a.threshold_gal,
+            a.speed_kmh,
+            a.sensor_id,
+            utc(a.sample_t_ns),
+            a.latency_ms
         );
     }
-    let _ = writeln!(o, "  gaps      {} ({} messages dropped)", s.gaps, s.dropped_messages);
+    let _ = writeln!(
+        o,
+        "  gaps      {} ({} messages dropped)",
+        s.gaps, s.dropped_messages
+    );
     let _ = writeln!(o, "  health    {} events", s.health_events);
     o
 }

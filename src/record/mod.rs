@@ -388,3 +388,128 @@ impl Recorder {
         Ok((RecorderHandle { tx, shared }, RecorderThread { join }))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::alarm::Action;
+    use crate::config::Config;
+
+    fn settings(dir: &std::path::Path) -> RecorderSettings {
+        let cfg = Config::embedded_default().unwrap();
+        let mut s = RecorderSettings::from_config(&cfg, "unit", 1);
+        s.dir = dir.to_owned();
+        s.flush_interval = Duration::from_millis(5);
+        s
+    }
+
+    fn sample(i: u64) -> RecordMsg {
+        let t = 1_000_000_000 + i * 10_000_000;
+        RecordMsg::Sample {
+            rx_ns: t,
+            sample: AccelSample {
+                t_ns: t,
+                sensor_id: 1,
+                seq: i as u32,
+                ..AccelSample::default()
+            },
+            outcome: SampleOutcome::default(),
+        }
+    }
+
+    /// A full queue drops without blocking, counts, and the recorder writes one `/gap` record with
+    /// the exact number dropped into the open episode.
+    #[test]
+    fn full_queue_drops_are_counted_and_marked_with_a_gap_record() {
+        let dir = tempfile::tempdir().unwrap();
+        let (tx, rx) = std::sync::mpsc::sync_channel(8);
+        let shared = Arc::new(Shared::default());
+        let handle = RecorderHandle {
+            tx,
+            shared: Arc::clone(&shared),
+        };
+        let open = Action::EpisodeOpened {
+            episode_id: 4,
+            t_ns: 1_000_000_000,
+            pre_from_ns: 0,
+            sensor_id: 1,
+            metric_gal: 9.0,
+        };
+        handle.send(RecordMsg::Action {
+            rx_ns: 1_000_000_000,
+            action: open,
+        });
+        for i in 0..20 {
+            handle.send(sample(i)); // The thread is not running yet: 7 fit, 13 are dropped.
+        }
+        assert_eq!(handle.stats().dropped_msgs, 13);
+        let s = settings(dir.path());
+        let t = std::thread::spawn(move || writer::run(s, rx, shared));
+        handle.shutdown();
+        let summary = t.join().unwrap();
+        assert_eq!(summary.stats.dropped_msgs, 13);
+        assert_eq!(summary.files.len(), 1);
+        let ep = reader::read_episode(&summary.files[0]).unwrap();
+        let gaps: Vec<schema::GapMsg> = ep
+            .decoded()
+            .unwrap()
+            .into_iter()
+            .filter_map(|(_, d)| {
+                if let reader::Decoded::Gap(g) = d {
+                    Some(g)
+                } else {
+                    None
+                }
+            })
+            .collect();
+        assert_eq!(gaps.len(), 1);
+        assert_eq!((gaps[0].dropped, gaps[0].dropped_total), (13, 13));
+        assert_eq!(
+            ep.messages
+                .iter()
+                .filter(|m| &*m.topic == "/accel/1")
+                .count(),
+            7
+        );
+    }
+
+    /// Dropping every handle stops the thread and finishes the open file, like `Shutdown`.
+    #[test]
+    fn dropping_the_handles_finishes_the_open_episode() {
+        let dir = tempfile::tempdir().unwrap();
+        let (handle, thread) = Recorder::spawn(settings(dir.path())).unwrap();
+        let open = Action::EpisodeOpened {
+            episode_id: 9,
+            t_ns: 1_000_000_000,
+            pre_from_ns: 0,
+            sensor_id: 1,
+            metric_gal: 9.0,
+        };
+        handle.send(sample(0));
+        handle.send(RecordMsg::Action {
+            rx_ns: 1_000_000_000,
+            action: open,
+        });
+        handle.send(sample(1));
+        drop(handle);
+        let summary = thread.join().unwrap();
+        assert_eq!(summary.files.len(), 1);
+        let name = summary.files[0]
+            .file_name()
+            .unwrap()
+            .to_str()
+            .unwrap()
+            .to_owned();
+        assert_eq!(name, "19700101T000001Z-9.mcap");
+        let ep = reader::read_episode(&summary.files[0]).unwrap();
+        assert!(ep.complete);
+        // The sample before the open came from the ring.
+        assert_eq!(
+            ep.messages
+                .iter()
+                .filter(|m| &*m.topic == "/accel/1")
+                .count(),
+            2
+        );
+    }
+}

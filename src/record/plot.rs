@@ -48,7 +48,10 @@ fn steps(changes: &[(f64, f64)], x_end: f64) -> Vec<Vec<(f64, f64)>> {
 }
 
 fn plot_err(path: &Path, e: impl std::fmt::Display) -> RecordError {
-    RecordError::Plot { path: path.to_owned(), message: e.to_string() }
+    RecordError::Plot {
+        path: path.to_owned(),
+        message: e.to_string(),
+    }
 }
 
 /// Draws the episode into a PNG.
@@ -71,10 +74,16 @@ pub fn draw(ep: &EpisodeData, png: &Path) -> Result<(), RecordError> {
                 let x = rel(p.t_ns);
                 x0 = x0.min(x);
                 x1 = x1.max(x);
-                accel.entry(p.sensor_id).or_default().push((x, p.horizontal_gal));
+                accel
+                    .entry(p.sensor_id)
+                    .or_default()
+                    .push((x, p.horizontal_gal));
             }
             Decoded::Train(t) => {
-                speeds.entry(t.train_id).or_default().push((rel(t.t_ns), f64::from(t.speed_kmh)));
+                speeds
+                    .entry(t.train_id)
+                    .or_default()
+                    .push((rel(t.t_ns), f64::from(t.speed_kmh)));
             }
             Decoded::Threshold(th) => {
                 thresholds
@@ -97,7 +106,12 @@ pub fn draw(ep: &EpisodeData, png: &Path) -> Result<(), RecordError> {
     let section = ep
         .meta(schema::META_CONFIG, "text")
         .and_then(|text| Config::from_toml(text, "recorded config").ok())
-        .map(|c| (c.line_max_speed_kmh, c.eat.lookup(c.line_max_speed_kmh).eat_gal));
+        .map(|c| {
+            (
+                c.line_max_speed_kmh,
+                c.eat.lookup(c.line_max_speed_kmh).eat_gal,
+            )
+        });
     let mut y_max: f64 = 1.0;
     for v in accel.values() {
         y_max = y_max.max(v.iter().map(|p| p.1).fold(0.0, f64::max));
@@ -106,7 +120,12 @@ pub fn draw(ep: &EpisodeData, png: &Path) -> Result<(), RecordError> {
         y_max = y_max.max(g);
     }
     for v in thresholds.values() {
-        y_max = y_max.max(v.iter().map(|p| p.1).filter(|g| g.is_finite()).fold(0.0, f64::max));
+        y_max = y_max.max(
+            v.iter()
+                .map(|p| p.1)
+                .filter(|g| g.is_finite())
+                .fold(0.0, f64::max),
+        );
     }
     y_max *= 1.15;
 
@@ -121,7 +140,9 @@ pub fn draw(ep: &EpisodeData, png: &Path) -> Result<(), RecordError> {
         ep.path.file_name().and_then(|n| n.to_str()).unwrap_or(""),
         super::inspect::utc(t0_ns)
     );
-    let root = root.titled(&title, ("sans-serif", 26)).map_err(|e| plot_err(png, e))?;
+    let root = root
+        .titled(&title, ("sans-serif", 26))
+        .map_err(|e| plot_err(png, e))?;
     let panels = root.split_evenly((n_panels, 1));
     const TRAIN_COLORS: [RGBColor; 5] = [
         RGBColor(230, 120, 0),
@@ -135,7 +156,10 @@ pub fn draw(ep: &EpisodeData, png: &Path) -> Result<(), RecordError> {
     for (i, sid) in sensors.iter().enumerate() {
         let area = &panels[i];
         let mut chart = ChartBuilder::on(area)
-            .caption(format!("sensor {sid}: filtered horizontal acceleration"), ("sans-serif", 20))
+            .caption(
+                format!("sensor {sid}: filtered horizontal acceleration"),
+                ("sans-serif", 20),
+            )
             .margin(12)
             .x_label_area_size(40)
             .y_label_area_size(70)
@@ -156,7 +180,12 @@ pub fn draw(ep: &EpisodeData, png: &Path) -> Result<(), RecordError> {
             .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE));
         if let Some((v, g)) = section {
             chart
-                .draw_series(DashedLineSeries::new(vec![(x0, g), (x1, g)], 8, 5, BLACK.stroke_width(2)))
+                .draw_series(DashedLineSeries::new(
+                    vec![(x0, g), (x1, g)],
+                    8,
+                    5,
+                    BLACK.stroke_width(2),
+                ))
                 .map_err(|e| plot_err(png, e))?
                 .label(format!("section threshold EAT({v:.0} km/h) = {g:.1} Gal"))
                 .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
@@ -189,8 +218,14 @@ pub fn draw(ep: &EpisodeData, png: &Path) -> Result<(), RecordError> {
             let idx = usize::from(!raised);
             if !labelled[idx] {
                 labelled[idx] = true;
-                s.label(if raised { "alarm raised, any level (at the deciding sample)" } else { "alarm cleared" })
-                    .legend(move |(x, y)| PathElement::new(vec![(x + 10, y - 6), (x + 10, y + 6)], color));
+                s.label(if raised {
+                    "alarm raised, any level (at the deciding sample)"
+                } else {
+                    "alarm cleared"
+                })
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x + 10, y - 6), (x + 10, y + 6)], color)
+                });
             }
             if raised && a.sensor_id == *sid {
                 chart
@@ -248,7 +283,10 @@ pub fn draw(ep: &EpisodeData, png: &Path) -> Result<(), RecordError> {
     for a in alarms.iter().filter(|a| a.raised()) {
         let x = rel(a.sample_t_ns);
         chart
-            .draw_series(std::iter::once(PathElement::new(vec![(x, 0.0), (x, v_max)], RED.stroke_width(2))))
+            .draw_series(std::iter::once(PathElement::new(
+                vec![(x, 0.0), (x, v_max)],
+                RED.stroke_width(2),
+            )))
             .map_err(|e| plot_err(png, e))?;
     }
     if !speeds.is_empty() {

@@ -26,7 +26,8 @@ pub(crate) struct Scanned {
 /// Scans a file's bytes from the start; never fails, stops at the first unreadable record.
 pub(crate) fn scan(buf: &[u8]) -> Scanned {
     let mut metadata = Vec::new();
-    if let Ok(lr) = mcap::read::LinearReader::new_with_options(buf, Options::IgnoreEndMagic.into()) {
+    if let Ok(lr) = mcap::read::LinearReader::new_with_options(buf, Options::IgnoreEndMagic.into())
+    {
         for r in lr {
             match r {
                 Ok(Record::Metadata(m)) => metadata.push(m),
@@ -53,9 +54,14 @@ pub(crate) fn scan(buf: &[u8]) -> Scanned {
     }
     if stopped_by.is_none() && !matches!(mcap::Summary::read(buf), Ok(Some(_))) {
         // The scan ended cleanly at a record boundary, but the writer never finished the file.
-        stopped_by = Some("the file ends without a summary and footer (writer did not finish)".to_owned());
+        stopped_by =
+            Some("the file ends without a summary and footer (writer did not finish)".to_owned());
     }
-    Scanned { metadata, messages, stopped_by }
+    Scanned {
+        metadata,
+        messages,
+        stopped_by,
+    }
 }
 
 /// One recorded message.
@@ -136,7 +142,10 @@ pub struct EpisodeData {
 impl EpisodeData {
     /// A metadata value.
     pub fn meta(&self, record: &str, key: &str) -> Option<&str> {
-        self.metadata.get(record).and_then(|m| m.get(key)).map(String::as_str)
+        self.metadata
+            .get(record)
+            .and_then(|m| m.get(key))
+            .map(String::as_str)
     }
 
     /// Every message decoded, with its index; a message that does not decode is an error.
@@ -145,12 +154,14 @@ impl EpisodeData {
             .iter()
             .enumerate()
             .map(|(index, m)| {
-                m.decode().map(|d| (m, d)).map_err(|source| RecordError::Json {
-                    path: self.path.clone(),
-                    topic: m.topic.to_string(),
-                    index,
-                    source,
-                })
+                m.decode()
+                    .map(|d| (m, d))
+                    .map_err(|source| RecordError::Json {
+                        path: self.path.clone(),
+                        topic: m.topic.to_string(),
+                        index,
+                        source,
+                    })
             })
             .collect()
     }
@@ -193,7 +204,13 @@ pub fn read_episode(path: &Path) -> Result<EpisodeData, RecordError> {
             }
         })
         .collect();
-    Ok(EpisodeData { path: path.to_owned(), metadata, messages, complete, stopped_by: s.stopped_by })
+    Ok(EpisodeData {
+        path: path.to_owned(),
+        metadata,
+        messages,
+        complete,
+        stopped_by: s.stopped_by,
+    })
 }
 
 /// The episode files a path names: the file itself, or every `*.mcap` and `*.mcap.part` in a
@@ -207,7 +224,11 @@ pub fn episode_paths(path: &Path) -> Result<Vec<PathBuf>, RecordError> {
     if !meta.is_dir() {
         return Ok(vec![path.to_owned()]);
     }
-    let list = |source| RecordError::Io { op: "list", path: path.to_owned(), source };
+    let list = |source| RecordError::Io {
+        op: "list",
+        path: path.to_owned(),
+        source,
+    };
     let mut out = Vec::new();
     for e in std::fs::read_dir(path).map_err(list)? {
         let p = e.map_err(list)?.path();
@@ -218,7 +239,9 @@ pub fn episode_paths(path: &Path) -> Result<Vec<PathBuf>, RecordError> {
     }
     out.sort();
     if out.is_empty() {
-        return Err(RecordError::NoEpisodes { path: path.to_owned() });
+        return Err(RecordError::NoEpisodes {
+            path: path.to_owned(),
+        });
     }
     Ok(out)
 }

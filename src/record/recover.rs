@@ -57,11 +57,21 @@ pub fn recover_dir(dir: &Path) -> Result<RecoveryReport, RecordError> {
     let rd = match std::fs::read_dir(dir) {
         Ok(rd) => rd,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(report),
-        Err(source) => return Err(RecordError::Io { op: "list", path: dir.to_owned(), source }),
+        Err(source) => {
+            return Err(RecordError::Io {
+                op: "list",
+                path: dir.to_owned(),
+                source,
+            });
+        }
     };
     let mut parts = Vec::new();
     for entry in rd {
-        let entry = entry.map_err(|source| RecordError::Io { op: "list", path: dir.to_owned(), source })?;
+        let entry = entry.map_err(|source| RecordError::Io {
+            op: "list",
+            path: dir.to_owned(),
+            source,
+        })?;
         let p = entry.path();
         let name = p.file_name().and_then(|n| n.to_str()).unwrap_or_default();
         if name.ends_with(".mcap.part") {
@@ -88,9 +98,16 @@ pub fn recover_dir(dir: &Path) -> Result<RecoveryReport, RecordError> {
 
 /// Recovers one `.mcap.part` file (see the module documentation).
 pub fn recover_file(part: &Path) -> Result<RecoveredFile, RecordError> {
-    let io = |op, source| RecordError::Io { op, path: part.to_owned(), source };
+    let io = |op, source| RecordError::Io {
+        op,
+        path: part.to_owned(),
+        source,
+    };
     let buf = std::fs::read(part).map_err(|e| io("read", e))?;
-    let name = part.file_name().and_then(|n| n.to_str()).unwrap_or("episode.mcap.part");
+    let name = part
+        .file_name()
+        .and_then(|n| n.to_str())
+        .unwrap_or("episode.mcap.part");
     let stem = name.strip_suffix(".mcap.part").unwrap_or(name);
     let dir = part.parent().unwrap_or(Path::new("."));
     if buf.len() < mcap::MAGIC.len() || !buf.starts_with(mcap::MAGIC) {
@@ -122,8 +139,16 @@ pub fn recover_file(part: &Path) -> Result<RecoveredFile, RecordError> {
     let scanned = scan(&buf);
     let to = dir.join(format!("{stem}-recovered.mcap"));
     let tmp = dir.join(format!("{stem}-recovered.mcap.recover-tmp"));
-    let tmp_io = |op, source| RecordError::Io { op, path: tmp.clone(), source };
-    let tmp_mcap = |op, source| RecordError::Mcap { op, path: tmp.clone(), source };
+    let tmp_io = |op, source| RecordError::Io {
+        op,
+        path: tmp.clone(),
+        source,
+    };
+    let tmp_mcap = |op, source| RecordError::Mcap {
+        op,
+        path: tmp.clone(),
+        source,
+    };
     let file = std::fs::File::create(&tmp).map_err(|e| tmp_io("create", e))?;
     let mut w = mcap::WriteOptions::new()
         .compression(Some(mcap::Compression::Zstd))
@@ -143,8 +168,11 @@ pub fn recover_file(part: &Path) -> Result<RecoveredFile, RecordError> {
     .into_iter()
     .map(|(k, v)| (k.to_owned(), v))
     .collect();
-    w.write_metadata(&Metadata { name: schema::META_RECOVERED.to_owned(), metadata: rec })
-        .map_err(|e| tmp_mcap("write", e))?;
+    w.write_metadata(&Metadata {
+        name: schema::META_RECOVERED.to_owned(),
+        metadata: rec,
+    })
+    .map_err(|e| tmp_mcap("write", e))?;
     for m in &scanned.messages {
         w.write(m).map_err(|e| tmp_mcap("write", e))?;
     }
@@ -152,7 +180,9 @@ pub fn recover_file(part: &Path) -> Result<RecoveredFile, RecordError> {
     let mut inner = w.into_inner();
     finished.map_err(|e| tmp_mcap("finish", e))?;
     inner.flush().map_err(|e| tmp_io("flush", e))?;
-    let file = inner.into_inner().map_err(|e| tmp_io("flush", e.into_error()))?;
+    let file = inner
+        .into_inner()
+        .map_err(|e| tmp_io("flush", e.into_error()))?;
     file.sync_all().map_err(|e| tmp_io("fsync", e))?;
     drop(file);
     std::fs::rename(&tmp, &to).map_err(|e| tmp_io("rename", e))?;
@@ -161,7 +191,13 @@ pub fn recover_file(part: &Path) -> Result<RecoveredFile, RecordError> {
     let messages = scanned.messages.len() as u64;
     tracing::warn!(from = %part.display(), to = %to.display(), messages, stopped_by = ?stopped_by,
         "truncated episode file recovered (messages after the last flushed chunk are lost)");
-    Ok(RecoveredFile { from: part.to_owned(), to: Some(to), messages, was_complete: false, stopped_by })
+    Ok(RecoveredFile {
+        from: part.to_owned(),
+        to: Some(to),
+        messages,
+        was_complete: false,
+        stopped_by,
+    })
 }
 
 /// Whether a file name looks like one of our episodes (`YYYYMMDDTHHMMSSZ-...`).
@@ -182,7 +218,11 @@ pub fn apply_retention(
     if r.max_bytes.is_none() && r.max_age_days.is_none() {
         return Ok(Vec::new());
     }
-    let list = |source| RecordError::Io { op: "list", path: dir.to_owned(), source };
+    let list = |source| RecordError::Io {
+        op: "list",
+        path: dir.to_owned(),
+        source,
+    };
     let mut closed: Vec<(String, PathBuf, u64, SystemTime)> = Vec::new();
     let mut total: u64 = 0;
     for entry in std::fs::read_dir(dir).map_err(list)? {
@@ -214,12 +254,16 @@ pub fn apply_retention(
                 *total = total.saturating_sub(len);
                 deleted.push(path.to_owned());
             }
-            Err(e) => tracing::error!(file = %path.display(), error = %e, "retention cannot delete"),
+            Err(e) => {
+                tracing::error!(file = %path.display(), error = %e, "retention cannot delete")
+            }
         }
     };
     let mut rest = Vec::new();
     for (name, path, len, mtime) in closed {
-        let age_days = now.duration_since(mtime).map_or(0.0, |d| d.as_secs_f64() / 86_400.0);
+        let age_days = now
+            .duration_since(mtime)
+            .map_or(0.0, |d| d.as_secs_f64() / 86_400.0);
         if r.max_age_days.is_some_and(|max| age_days > max) {
             remove(&path, len, &mut total, &mut deleted);
         } else {
@@ -239,4 +283,77 @@ pub fn apply_retention(
         }
     }
     Ok(deleted)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::Duration;
+
+    fn touch(dir: &Path, name: &str, bytes: usize, age_days: f64, now: SystemTime) -> PathBuf {
+        let p = dir.join(name);
+        std::fs::write(&p, vec![0u8; bytes]).unwrap();
+        let f = std::fs::File::options().write(true).open(&p).unwrap();
+        f.set_modified(now - Duration::from_secs_f64(age_days * 86_400.0))
+            .unwrap();
+        p
+    }
+
+    #[test]
+    fn retention_deletes_oldest_closed_first_never_part_files() {
+        let tmp = tempfile::tempdir().unwrap();
+        let d = tmp.path();
+        let now = SystemTime::now();
+        let a = touch(d, "20261201T000000Z-1.mcap", 1000, 11.0, now);
+        let b = touch(d, "20261202T000000Z-2.mcap", 1000, 10.0, now);
+        let c = touch(d, "20261203T000000Z-3-recovered.mcap", 1000, 9.0, now);
+        let open = touch(d, "20261204T000000Z-4.mcap.part", 5000, 0.0, now);
+        let other = touch(d, "notes.mcap", 100_000, 100.0, now);
+        // 8000 bytes of episodes (the other file is not ours); keep at most 6500: the two oldest
+        // closed ones go, the open .part (5000) stays.
+        let r = Retention {
+            max_bytes: Some(6500),
+            max_age_days: None,
+        };
+        let deleted = apply_retention(d, &r, now, None).unwrap();
+        assert_eq!(deleted, vec![a.clone(), b.clone()]);
+        assert!(c.exists() && open.exists() && other.exists());
+        // Age: older than 5 days goes, whatever the size.
+        let r = Retention {
+            max_bytes: None,
+            max_age_days: Some(5.0),
+        };
+        assert_eq!(apply_retention(d, &r, now, None).unwrap(), vec![c]);
+        assert!(open.exists() && other.exists());
+    }
+
+    #[test]
+    fn a_finished_part_is_renamed_and_an_empty_one_removed() {
+        let tmp = tempfile::tempdir().unwrap();
+        let d = tmp.path();
+        let part = d.join("20261201T000000Z-1.mcap.part");
+        let mut w = mcap::WriteOptions::new()
+            .compression_threads(0)
+            .create(BufWriter::new(std::fs::File::create(&part).unwrap()))
+            .unwrap();
+        let ch = w.add_channel(0, "/x", "json", &BTreeMap::new()).unwrap();
+        let h = mcap::records::MessageHeader {
+            channel_id: ch,
+            sequence: 1,
+            log_time: 5,
+            publish_time: 5,
+        };
+        w.write_to_known_channel(&h, b"{}").unwrap();
+        w.finish().unwrap();
+        drop(w);
+        let empty = d.join("20261202T000000Z-2.mcap.part");
+        std::fs::write(&empty, b"").unwrap();
+        let report = recover_dir(d).unwrap();
+        assert_eq!(report.files.len(), 2);
+        assert!(report.files[0].was_complete);
+        assert_eq!(report.files[0].to, Some(d.join("20261201T000000Z-1.mcap")));
+        assert_eq!(report.files[0].messages, 1);
+        assert_eq!(report.files[1].to, None);
+        assert!(!empty.exists() && !part.exists());
+    }
 }

@@ -134,16 +134,27 @@ pub fn offline(path: &Path, out: &mut dyn Write, json: bool) -> Result<ReplayRep
 /// Replays without printing.
 pub fn replay_file(path: &Path) -> Result<ReplayReport, RecordError> {
     let ep = read_episode(path)?;
-    let missing = |key| RecordError::MissingMetadata { path: path.to_owned(), record: schema::META_RAILQUAKE, key };
-    let text = ep.meta(schema::META_CONFIG, "text").ok_or(RecordError::MissingMetadata {
+    let missing = |key| RecordError::MissingMetadata {
         path: path.to_owned(),
-        record: schema::META_CONFIG,
-        key: "text",
-    })?;
+        record: schema::META_RAILQUAKE,
+        key,
+    };
+    let text = ep
+        .meta(schema::META_CONFIG, "text")
+        .ok_or(RecordError::MissingMetadata {
+            path: path.to_owned(),
+            record: schema::META_CONFIG,
+            key: "text",
+        })?;
     let cfg = Config::from_toml(text, &format!("<config recorded in {}>", path.display()))
-        .map_err(|source| RecordError::Config { path: path.to_owned(), source })?;
+        .map_err(|source| RecordError::Config {
+            path: path.to_owned(),
+            source,
+        })?;
     let num = |key: &'static str| -> Result<u64, RecordError> {
-        ep.meta(schema::META_RAILQUAKE, key).and_then(|s| s.parse().ok()).ok_or_else(|| missing(key))
+        ep.meta(schema::META_RAILQUAKE, key)
+            .and_then(|s| s.parse().ok())
+            .ok_or_else(|| missing(key))
     };
     let episode_id = num("episode_id")?;
     let pre_from_ns = num("pre_from_ns")?;
@@ -177,10 +188,10 @@ pub fn replay_file(path: &Path) -> Result<ReplayReport, RecordError> {
             Decoded::Health(v) => {
                 let kind = v.get("action").and_then(|a| a.as_str()).unwrap_or_default();
                 let stale = v.get("fault").and_then(|f| f.as_str()) == Some("stale");
-                if (kind == "sensor_health" && stale) || kind == "mode" {
-                    if let Some(t) = v.get("t_ns").and_then(serde_json::Value::as_u64) {
-                        inputs.push((t, 0, i, Input::Tick));
-                    }
+                if ((kind == "sensor_health" && stale) || kind == "mode")
+                    && let Some(t) = v.get("t_ns").and_then(serde_json::Value::as_u64)
+                {
+                    inputs.push((t, 0, i, Input::Tick));
                 }
             }
             _ => {}
@@ -248,14 +259,26 @@ pub fn replay_file(path: &Path) -> Result<ReplayReport, RecordError> {
 
     let mut mismatches = Vec::new();
     let raised = |v: &[AlarmDecision]| -> Vec<AlarmDecision> {
-        v.iter().copied().filter(|a| a.state == AlarmState::Raised as u32).collect()
+        v.iter()
+            .copied()
+            .filter(|a| a.state == AlarmState::Raised as u32)
+            .collect()
     };
     let (rec_r, rep_r) = (raised(&recorded), raised(&replayed));
     let mut max_pga_diff: f64 = 0.0;
-    let compare = |a: &[AlarmDecision], b: &[AlarmDecision], what: &str, out: &mut Vec<String>, max_diff: &mut f64| -> bool {
+    let compare = |a: &[AlarmDecision],
+                   b: &[AlarmDecision],
+                   what: &str,
+                   out: &mut Vec<String>,
+                   max_diff: &mut f64|
+     -> bool {
         let mut same = a.len() == b.len();
         if !same {
-            out.push(format!("{what}: {} recorded, {} replayed", a.len(), b.len()));
+            out.push(format!(
+                "{what}: {} recorded, {} replayed",
+                a.len(),
+                b.len()
+            ));
         }
         for (i, (x, y)) in a.iter().zip(b).enumerate() {
             if !x.identical(y) {
@@ -272,7 +295,13 @@ pub fn replay_file(path: &Path) -> Result<ReplayReport, RecordError> {
     let raises_identical = compare(&rec_r, &rep_r, "raise", &mut mismatches, &mut max_pga_diff);
     let mut ignored = Vec::new();
     let all_identical = raises_identical
-        && compare(&recorded, &replayed, "alarm change", &mut ignored, &mut max_pga_diff);
+        && compare(
+            &recorded,
+            &replayed,
+            "alarm change",
+            &mut ignored,
+            &mut max_pga_diff,
+        );
     if raises_identical && !all_identical {
         mismatches.extend(ignored);
     }
@@ -317,7 +346,11 @@ fn write_text(r: &ReplayReport, out: &mut dyn Write) -> std::io::Result<()> {
         let line = match a {
             Action::Alarm { alarm, cause } => format!(
                 "alarm {} train {} level {} ({}): PGA {:.3} Gal vs {:.3} Gal, sensor {}, sample {}",
-                if alarm.state == AlarmState::Raised { "RAISED" } else { "cleared" },
+                if alarm.state == AlarmState::Raised {
+                    "RAISED"
+                } else {
+                    "cleared"
+                },
                 alarm.train_id,
                 alarm.level,
                 schema::enum_name(cause),
@@ -326,19 +359,42 @@ fn write_text(r: &ReplayReport, out: &mut dyn Write) -> std::io::Result<()> {
                 alarm.sensor_id,
                 super::inspect::utc(alarm.sample_t_ns)
             ),
-            Action::EpisodeOpened { episode_id, t_ns, .. } => {
-                format!("episode {episode_id} opened at {}", super::inspect::utc(*t_ns))
+            Action::EpisodeOpened {
+                episode_id, t_ns, ..
+            } => {
+                format!(
+                    "episode {episode_id} opened at {}",
+                    super::inspect::utc(*t_ns)
+                )
             }
             Action::EpisodeClosed { episode_id, t_ns } => {
-                format!("episode {episode_id} closed at {}", super::inspect::utc(*t_ns))
+                format!(
+                    "episode {episode_id} closed at {}",
+                    super::inspect::utc(*t_ns)
+                )
             }
-            Action::Threshold { t_ns, train_id, speed_used_kmh, threshold_gal, reason, .. } => format!(
+            Action::Threshold {
+                t_ns,
+                train_id,
+                speed_used_kmh,
+                threshold_gal,
+                reason,
+                ..
+            } => format!(
                 "threshold train {train_id}: {threshold_gal:.2} Gal at {speed_used_kmh:.1} km/h ({}) at {}",
                 schema::enum_name(reason),
                 super::inspect::utc(*t_ns)
             ),
-            Action::Mode { t_ns, mode, vote_k, vote_n } => {
-                format!("mode {mode:?} {vote_k}oo{vote_n} at {}", super::inspect::utc(*t_ns))
+            Action::Mode {
+                t_ns,
+                mode,
+                vote_k,
+                vote_n,
+            } => {
+                format!(
+                    "mode {mode:?} {vote_k}oo{vote_n} at {}",
+                    super::inspect::utc(*t_ns)
+                )
             }
             _ => {
                 other += 1;
@@ -347,18 +403,29 @@ fn write_text(r: &ReplayReport, out: &mut dyn Write) -> std::io::Result<()> {
         };
         writeln!(out, "  {line}")?;
     }
-    writeln!(out, "  ({other} health and warning actions not shown; --json lists them)")?;
+    writeln!(
+        out,
+        "  ({other} health and warning actions not shown; --json lists them)"
+    )?;
     writeln!(
         out,
         "  alarm raises: {} recorded, {} replayed: {}",
         r.recorded_alarms.iter().filter(|a| a.state == 1).count(),
         r.replayed_alarms.iter().filter(|a| a.state == 1).count(),
-        if r.raises_identical { "IDENTICAL" } else { "DIFFERENT" }
+        if r.raises_identical {
+            "IDENTICAL"
+        } else {
+            "DIFFERENT"
+        }
     )?;
     writeln!(
         out,
         "  all alarm changes (raises and clears): {}",
-        if r.all_identical { "identical" } else { "different" }
+        if r.all_identical {
+            "identical"
+        } else {
+            "different"
+        }
     )?;
     for m in &r.mismatches {
         writeln!(out, "  mismatch: {m}")?;

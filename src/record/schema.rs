@@ -549,8 +549,14 @@ mod tests {
 
     #[test]
     fn topics_parse() {
-        assert_eq!(ChannelKind::of_topic("/accel/12"), Some((ChannelKind::Accel, Some(12))));
-        assert_eq!(ChannelKind::of_topic("/alarm"), Some((ChannelKind::Alarm, None)));
+        assert_eq!(
+            ChannelKind::of_topic("/accel/12"),
+            Some((ChannelKind::Accel, Some(12)))
+        );
+        assert_eq!(
+            ChannelKind::of_topic("/alarm"),
+            Some((ChannelKind::Alarm, None))
+        );
         assert_eq!(ChannelKind::of_topic("/nope"), None);
     }
 }

@@ -72,14 +72,18 @@ impl Snapshot {
                 }
             }
             RecordMsg::Action { action, .. } => match action {
-                Action::Threshold { train_id, reason, .. } => {
+                Action::Threshold {
+                    train_id, reason, ..
+                } => {
                     if *reason == crate::alarm::ThresholdReason::Left {
                         self.thresholds.remove(train_id);
                     } else {
                         self.thresholds.insert(*train_id, *m);
                     }
                 }
-                Action::SensorHealth { sensor_id, fault, .. } => {
+                Action::SensorHealth {
+                    sensor_id, fault, ..
+                } => {
                     if fault.is_some() {
                         self.sensor_faults.insert(*sensor_id, *m);
                     } else {
@@ -150,7 +154,10 @@ struct EpisodeFile {
 
 impl std::fmt::Debug for EpisodeFile {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("EpisodeFile").field("part", &self.part).field("messages", &self.messages).finish()
+        f.debug_struct("EpisodeFile")
+            .field("part", &self.part)
+            .field("messages", &self.messages)
+            .finish()
     }
 }
 
@@ -183,7 +190,9 @@ impl EpisodeFile {
             ChannelKind::Reset => schema::RESET_TOPIC.to_owned(),
         };
         let sid = self.schema_ids[kind as usize];
-        let c = self.writer.add_channel(sid, &topic, schema::MESSAGE_ENCODING, &BTreeMap::new())?;
+        let c = self
+            .writer
+            .add_channel(sid, &topic, schema::MESSAGE_ENCODING, &BTreeMap::new())?;
         let slot = match kind {
             ChannelKind::Accel => self.accel.get_mut(id as usize),
             ChannelKind::Pga => self.pga.get_mut(id as usize),
@@ -214,7 +223,12 @@ impl EpisodeFile {
             .map_err(|e| mcap::McapError::Io(std::io::Error::other(e)))?;
         self.seq = self.seq.wrapping_add(1);
         self.writer.write_to_known_channel(
-            &MessageHeader { channel_id, sequence: self.seq, log_time, publish_time },
+            &MessageHeader {
+                channel_id,
+                sequence: self.seq,
+                log_time,
+                publish_time,
+            },
             buf,
         )?;
         self.unflushed += 1;
@@ -230,7 +244,11 @@ impl EpisodeFile {
                 Ok(1)
             }
             Entry::Msg(m) => match m {
-                RecordMsg::Sample { rx_ns, sample, outcome } => {
+                RecordMsg::Sample {
+                    rx_ns,
+                    sample,
+                    outcome,
+                } => {
                     let id = sample.sensor_id;
                     let a = schema::AccelMsg::from(sample);
                     self.write(buf, ChannelKind::Accel, id, *rx_ns, sample.t_ns, &a)?;
@@ -240,7 +258,14 @@ impl EpisodeFile {
                 }
                 RecordMsg::Train { rx_ns, report } => {
                     let t = schema::TrainMsg::from(report);
-                    self.write(buf, ChannelKind::Train, report.train_id, *rx_ns, report.t_ns, &t)?;
+                    self.write(
+                        buf,
+                        ChannelKind::Train,
+                        report.train_id,
+                        *rx_ns,
+                        report.t_ns,
+                        &t,
+                    )?;
                     Ok(1)
                 }
                 RecordMsg::Action { rx_ns, action } => {
@@ -290,7 +315,13 @@ impl EpisodeFile {
                 };
                 self.write(buf, ChannelKind::Threshold, train_id, rx_ns, t_ns, &m)
             }
-            Action::EpisodeOpened { episode_id, t_ns, pre_from_ns, sensor_id, metric_gal } => {
+            Action::EpisodeOpened {
+                episode_id,
+                t_ns,
+                pre_from_ns,
+                sensor_id,
+                metric_gal,
+            } => {
                 let m = schema::EpisodeMsg {
                     t_ns,
                     episode_id,
@@ -387,7 +418,11 @@ pub(super) fn run(
     } else {
         rec.retention();
     }
-    let tick = rec.s.flush_interval.min(rec.s.retry_interval).max(Duration::from_millis(1));
+    let tick = rec
+        .s
+        .flush_interval
+        .min(rec.s.retry_interval)
+        .max(Duration::from_millis(1));
     let mut since_check = 0u32;
     loop {
         match rx.recv_timeout(tick) {
@@ -409,10 +444,16 @@ pub(super) fn run(
     }
     rec.check_gap();
     if let Some(ep) = rec.episode.take() {
-        tracing::info!(episode_id = ep.id, "recorder shutting down: closing the open episode");
+        tracing::info!(
+            episode_id = ep.id,
+            "recorder shutting down: closing the open episode"
+        );
         rec.close_episode(ep);
     }
-    RecorderSummary { files: rec.files, stats: stats_of(&rec.shared) }
+    RecorderSummary {
+        files: rec.files,
+        stats: stats_of(&rec.shared),
+    }
 }
 
 impl Rec {
@@ -420,8 +461,14 @@ impl Rec {
         let entry = Entry::Msg(msg);
         self.push_ring(entry);
         match msg {
-            RecordMsg::Action { action: Action::EpisodeOpened { .. }, .. } => self.open_episode(msg),
-            RecordMsg::Action { action: Action::EpisodeClosed { episode_id, .. }, .. } => {
+            RecordMsg::Action {
+                action: Action::EpisodeOpened { .. },
+                ..
+            } => self.open_episode(msg),
+            RecordMsg::Action {
+                action: Action::EpisodeClosed { episode_id, .. },
+                ..
+            } => {
                 self.write_live(&entry);
                 match self.episode.take() {
                     Some(ep) if ep.id == episode_id => self.close_episode(ep),
@@ -465,7 +512,9 @@ impl Rec {
     }
 
     fn write_live(&mut self, e: &Entry) {
-        let Some(ep) = self.episode.as_mut() else { return };
+        let Some(ep) = self.episode.as_mut() else {
+            return;
+        };
         let Some(file) = ep.file.as_mut() else {
             ep.unwritten_since_error += 1;
             self.shared.unwritten_msgs.fetch_add(1, Ordering::Relaxed);
@@ -485,7 +534,9 @@ impl Rec {
 
     /// Abandons the open file after an error: logs, counts, schedules a retry.
     fn fail_file(&mut self, op: &str, err: &str) {
-        let Some(ep) = self.episode.as_mut() else { return };
+        let Some(ep) = self.episode.as_mut() else {
+            return;
+        };
         self.shared.write_errors.fetch_add(1, Ordering::Relaxed);
         let shift = ep.failures_in_row.min(6);
         ep.failures_in_row = ep.failures_in_row.saturating_add(1);
@@ -519,7 +570,14 @@ impl Rec {
 
     fn open_episode(&mut self, msg: RecordMsg) {
         let RecordMsg::Action {
-            action: Action::EpisodeOpened { episode_id, t_ns, pre_from_ns, sensor_id, metric_gal },
+            action:
+                Action::EpisodeOpened {
+                    episode_id,
+                    t_ns,
+                    pre_from_ns,
+                    sensor_id,
+                    metric_gal,
+                },
             ..
         } = msg
         else {
@@ -533,7 +591,9 @@ impl Rec {
             );
             self.close_episode(prev);
         }
-        self.shared.open_episode.store(episode_id + 1, Ordering::Relaxed);
+        self.shared
+            .open_episode
+            .store(episode_id + 1, Ordering::Relaxed);
         self.episode = Some(Episode {
             id: episode_id,
             t_ns,
@@ -554,7 +614,9 @@ impl Rec {
     /// `pre_from_ns` on. A continuation file (after an error) repeats the ring, so the messages of
     /// the last `pre_s` that the failed file lost are in it.
     fn start_file(&mut self) {
-        let Some(ep) = self.episode.as_mut() else { return };
+        let Some(ep) = self.episode.as_mut() else {
+            return;
+        };
         ep.retry_at = None;
         ep.files_started += 1;
         let index = ep.files_started;
@@ -580,7 +642,10 @@ impl Rec {
         let entries = snap.messages();
         let mut written = 0u64;
         let mut result = Ok(());
-        for e in entries.iter().chain(self.ring.iter().filter(|e| e.rx_ns() >= pre_from_ns)) {
+        for e in entries
+            .iter()
+            .chain(self.ring.iter().filter(|e| e.rx_ns() >= pre_from_ns))
+        {
             match file.write_entry(&mut self.buf, e) {
                 Ok(n) => written += n,
                 Err(err) => {
@@ -589,7 +654,9 @@ impl Rec {
                 }
             }
         }
-        self.shared.written_msgs.fetch_add(written, Ordering::Relaxed);
+        self.shared
+            .written_msgs
+            .fetch_add(written, Ordering::Relaxed);
         let ep = self.episode.as_mut();
         let Some(ep) = ep else { return };
         if ep.unwritten_since_error > 0 {
@@ -614,12 +681,18 @@ impl Rec {
     fn flush(&mut self, now: Instant) {
         self.last_flush = now;
         let fsync = self.s.fsync_on_flush;
-        let Some(f) = self.episode.as_mut().and_then(|e| e.file.as_mut()) else { return };
+        let Some(f) = self.episode.as_mut().and_then(|e| e.file.as_mut()) else {
+            return;
+        };
         if f.unflushed == 0 {
             return;
         }
         let r = f.writer.flush().map_err(|e| chain(&e)).and_then(|()| {
-            if fsync { f.sync.sync_data().map_err(|e| e.to_string()) } else { Ok(()) }
+            if fsync {
+                f.sync.sync_data().map_err(|e| e.to_string())
+            } else {
+                Ok(())
+            }
         });
         match r {
             Ok(()) => {
@@ -660,7 +733,11 @@ impl Rec {
             dropped_total = total,
             "recorder queue full: messages dropped; a /gap record marks the hole (alarms are not affected)"
         );
-        let g = Entry::Gap(schema::GapMsg { t_ns: self.newest_rx_ns, dropped, dropped_total: total });
+        let g = Entry::Gap(schema::GapMsg {
+            t_ns: self.newest_rx_ns,
+            dropped,
+            dropped_total: total,
+        });
         self.push_ring(g);
         self.write_live(&g);
     }
@@ -701,13 +778,24 @@ impl Rec {
     }
 
     fn retention(&mut self) {
-        let open = self.episode.as_ref().and_then(|e| e.file.as_ref()).map(|f| f.part.clone());
-        match super::recover::apply_retention(&self.s.dir, &self.s.retention, SystemTime::now(), open.as_deref()) {
+        let open = self
+            .episode
+            .as_ref()
+            .and_then(|e| e.file.as_ref())
+            .map(|f| f.part.clone());
+        match super::recover::apply_retention(
+            &self.s.dir,
+            &self.s.retention,
+            SystemTime::now(),
+            open.as_deref(),
+        ) {
             Ok(deleted) => {
                 for p in &deleted {
                     tracing::info!(file = %p.display(), "retention: deleted old episode");
                 }
-                self.shared.files_deleted.fetch_add(deleted.len() as u64, Ordering::Relaxed);
+                self.shared
+                    .files_deleted
+                    .fetch_add(deleted.len() as u64, Ordering::Relaxed);
             }
             Err(e) => tracing::error!(error = %e, "retention could not be applied"),
         }
@@ -728,7 +816,11 @@ fn open_file(
         let part = s.dir.join(format!("{name}.mcap.part"));
         let final_path = s.dir.join(format!("{name}.mcap"));
         if !final_path.exists() {
-            match std::fs::OpenOptions::new().write(true).create_new(true).open(&part) {
+            match std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(&part)
+            {
                 Ok(f) => break (f, part),
                 Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
                 Err(e) => return Err(format!("create {}: {e}", part.display())),
@@ -736,12 +828,17 @@ fn open_file(
         }
         n += 1;
         if n > 100 {
-            return Err(format!("{}: 100 files with this name exist", part.display()));
+            return Err(format!(
+                "{}: 100 files with this name exist",
+                part.display()
+            ));
         }
         name = format!("{base}-{n}");
     };
     let final_path = s.dir.join(format!("{name}.mcap"));
-    let sync = file.try_clone().map_err(|e| format!("dup {}: {e}", part.display()))?;
+    let sync = file
+        .try_clone()
+        .map_err(|e| format!("dup {}: {e}", part.display()))?;
     let compression = match s.compression {
         Compression::Zstd => Some(mcap::Compression::Zstd),
         Compression::Lz4 => Some(mcap::Compression::Lz4),
@@ -759,8 +856,9 @@ fn open_file(
     let mut schema_ids = [0u16; ChannelKind::ALL.len()];
     for k in ChannelKind::ALL {
         let (name, text) = schema::schema_for(k);
-        schema_ids[k as usize] =
-            writer.add_schema(name, schema::SCHEMA_ENCODING, text.as_bytes()).map_err(mcap_err)?;
+        schema_ids[k as usize] = writer
+            .add_schema(name, schema::SCHEMA_ENCODING, text.as_bytes())
+            .map_err(mcap_err)?;
     }
     let m = &s.metadata;
     let rq: BTreeMap<String, String> = [
@@ -798,11 +896,16 @@ fn open_file(
     .into_iter()
     .map(|(k, v)| (k.to_owned(), v))
     .collect();
-    for (name, metadata) in
-        [(schema::META_RAILQUAKE, rq), (schema::META_CONFIG, config), (schema::META_EAT, eat)]
-    {
+    for (name, metadata) in [
+        (schema::META_RAILQUAKE, rq),
+        (schema::META_CONFIG, config),
+        (schema::META_EAT, eat),
+    ] {
         writer
-            .write_metadata(&Metadata { name: name.to_owned(), metadata })
+            .write_metadata(&Metadata {
+                name: name.to_owned(),
+                metadata,
+            })
             .map_err(mcap_err)?;
     }
     writer.flush().map_err(mcap_err)?;
@@ -833,7 +936,9 @@ fn finish_file(mut f: EpisodeFile) -> Result<PathBuf, (PathBuf, String)> {
     }
     let mut buffered = f.writer.into_inner();
     buffered.flush().map_err(|e| err("flush", &e))?;
-    let file = buffered.into_inner().map_err(|e| err("flush", &e.into_error()))?;
+    let file = buffered
+        .into_inner()
+        .map_err(|e| err("flush", &e.into_error()))?;
     file.sync_all().map_err(|e| err("fsync", &e))?;
     drop(file);
     std::fs::rename(&f.part, &f.final_path).map_err(|e| err("rename", &e))?;
@@ -843,9 +948,9 @@ fn finish_file(mut f: EpisodeFile) -> Result<PathBuf, (PathBuf, String)> {
 
 /// fsyncs the directory of a file so a rename survives a power cut (best effort: logged).
 pub(crate) fn sync_dir(path: &Path) {
-    if let Some(dir) = path.parent() {
-        if let Err(e) = File::open(dir).and_then(|d| d.sync_all()) {
-            tracing::warn!(dir = %dir.display(), error = %e, "directory fsync failed");
-        }
+    if let Some(dir) = path.parent()
+        && let Err(e) = File::open(dir).and_then(|d| d.sync_all())
+    {
+        tracing::warn!(dir = %dir.display(), error = %e, "directory fsync failed");
     }
 }

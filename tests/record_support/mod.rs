@@ -1,7 +1,7 @@
 //! Shared by the `record_*` integration tests: a small virtual-time daemon loop that drives the real
 //! alarm `Engine` from a config with synthetic sensors and a train, and hands every message it would
 //! send to the recorder to a sink (the recorder handle, or a list).
-#![allow(dead_code)]
+#![allow(dead_code, clippy::unwrap_used)] // Test code: a panic is a failed test with its line.
 
 use railquake::alarm::{Action, Engine};
 use railquake::config::{Config, DEFAULT_CONFIG_TOML};
@@ -37,7 +37,9 @@ pub fn test_config_with(extra: &[(&str, &str)]) -> Config {
 
 /// Deterministic noise in [-1, 1].
 pub fn noise(i: u64, salt: u64) -> f64 {
-    let mut x = i.wrapping_mul(6364136223846793005).wrapping_add(salt.wrapping_mul(1442695040888963407));
+    let mut x = i
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(salt.wrapping_mul(1442695040888963407));
     x ^= x >> 33;
     x = x.wrapping_mul(0xff51afd7ed558ccd);
     x ^= x >> 33;
@@ -87,20 +89,20 @@ pub fn run(
     for i in 0..steps {
         let t_ns = start_ns + i * dt_ns;
         let t_s = i as f64 / 100.0;
-        if let Some(v) = speed_kmh {
-            if i % 10 == 0 {
-                let report = TrainReport {
-                    t_ns,
-                    position_m: 1000.0 + f64::from(v) / 3.6 * t_s,
-                    train_id: 7,
-                    speed_kmh: v,
-                    flags: train_flags::IN_ZONE,
-                };
-                let rx = t_ns + 200_000;
-                engine.handle_train(rx, &report);
-                emit(RecordMsg::Train { rx_ns: rx, report }, &mut out);
-                drain(&mut engine, rx, &mut out, &mut emit);
-            }
+        if let Some(v) = speed_kmh
+            && i % 10 == 0
+        {
+            let report = TrainReport {
+                t_ns,
+                position_m: 1000.0 + f64::from(v) / 3.6 * t_s,
+                train_id: 7,
+                speed_kmh: v,
+                flags: train_flags::IN_ZONE,
+            };
+            let rx = t_ns + 200_000;
+            engine.handle_train(rx, &report);
+            emit(RecordMsg::Train { rx_ns: rx, report }, &mut out);
+            drain(&mut engine, rx, &mut out, &mut emit);
         }
         for (k, &id) in ids.iter().enumerate() {
             let mut y = 0.5 * noise(i, u64::from(id) * 3 + 1);
@@ -122,7 +124,14 @@ pub fn run(
             };
             let rx = t_ns + 100_000 + k as u64 * 1_000;
             let outcome = engine.handle_sample(rx, &sample);
-            emit(RecordMsg::Sample { rx_ns: rx, sample, outcome }, &mut out);
+            emit(
+                RecordMsg::Sample {
+                    rx_ns: rx,
+                    sample,
+                    outcome,
+                },
+                &mut out,
+            );
             drain(&mut engine, rx, &mut out, &mut emit);
         }
         let tick = t_ns + 5_000_000;
@@ -154,9 +163,11 @@ pub fn episodes(sent: &[RecordMsg]) -> Vec<(u64, u64, u64, Option<u64>)> {
     for m in sent {
         if let RecordMsg::Action { rx_ns, action } = m {
             match action {
-                Action::EpisodeOpened { episode_id, pre_from_ns, .. } => {
-                    v.push((*episode_id, *pre_from_ns, *rx_ns, None))
-                }
+                Action::EpisodeOpened {
+                    episode_id,
+                    pre_from_ns,
+                    ..
+                } => v.push((*episode_id, *pre_from_ns, *rx_ns, None)),
                 Action::EpisodeClosed { episode_id, .. } => {
                     if let Some(e) = v.iter_mut().find(|e| e.0 == *episode_id) {
                         e.3 = Some(*rx_ns);
@@ -173,7 +184,10 @@ pub fn episodes(sent: &[RecordMsg]) -> Vec<(u64, u64, u64, Option<u64>)> {
 pub fn topics_of(m: &RecordMsg) -> Vec<String> {
     match m {
         RecordMsg::Sample { sample, .. } => {
-            vec![format!("/accel/{}", sample.sensor_id), format!("/pga/{}", sample.sensor_id)]
+            vec![
+                format!("/accel/{}", sample.sensor_id),
+                format!("/pga/{}", sample.sensor_id),
+            ]
         }
         RecordMsg::Train { report, .. } => vec![format!("/train/{}", report.train_id)],
         RecordMsg::Action { action, .. } => vec![match action {
@@ -204,7 +218,10 @@ pub fn expected_counts(
         if rx < pre_from {
             match m {
                 RecordMsg::Train { .. } => before_train = true,
-                RecordMsg::Action { action: Action::Threshold { .. }, .. } => before_threshold = true,
+                RecordMsg::Action {
+                    action: Action::Threshold { .. },
+                    ..
+                } => before_threshold = true,
                 _ => {}
             }
             continue;
