@@ -169,9 +169,15 @@ pub mod raw {
     #[serde(deny_unknown_fields)]
     pub struct Iceoryx2 {
         pub service_prefix: String,
+        #[serde(default = "default_wait")]
+        pub wait: String,
         pub poll_interval_ms: f64,
         pub subscriber_buffer: i64,
         pub max_publishers: i64,
+    }
+
+    fn default_wait() -> String {
+        "event".to_owned()
     }
 
     #[derive(Debug, Deserialize)]
@@ -293,11 +299,23 @@ pub struct RecordConfig {
     pub post_s: f64,
 }
 
+/// How the hot thread waits for input.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WaitMode {
+    /// Sleep on the event services' notifications and a poll interval (the default).
+    Event,
+    /// Spin on the subscribers (a dedicated core; lowest latency, one core at 100 %).
+    BusyPoll,
+}
+
 /// iceoryx2 transport settings.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Iceoryx2Config {
     /// Service name prefix.
     pub service_prefix: String,
+    /// How the hot thread waits.
+    pub wait: WaitMode,
     /// Poll interval of the hot path, ms.
     pub poll_interval_ms: f64,
     /// Subscriber buffer, samples.
@@ -905,8 +923,19 @@ impl Validator<'_> {
                 ),
             ));
         }
+        let wait = match x.wait.as_str() {
+            "event" => WaitMode::Event,
+            "busy_poll" => WaitMode::BusyPoll,
+            other => {
+                return Err(self.err(
+                    &[Key("iceoryx2"), Key("wait")],
+                    format!("is {other:?}; expected \"event\" or \"busy_poll\""),
+                ));
+            }
+        };
         let iceoryx2 = Iceoryx2Config {
             service_prefix: x.service_prefix.clone(),
+            wait,
             poll_interval_ms: self.range(
                 &[Key("iceoryx2"), Key("poll_interval_ms")],
                 x.poll_interval_ms,

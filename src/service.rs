@@ -157,8 +157,6 @@ pub struct StartOptions {
     pub first_episode_id: Option<u64>,
     /// Record hot-path latencies into logs of this capacity (benchmarks).
     pub latency_capacity: Option<usize>,
-    /// Spin instead of waiting on the WaitSet (benchmarks on a dedicated core).
-    pub busy_poll: bool,
 }
 
 /// Shared between the hot thread and the shell.
@@ -321,7 +319,7 @@ fn hot_thread(
     hot.heartbeat(true);
     let _ = ready.send(Ok(()));
     let poll = Duration::from_secs_f64(cfg.iceoryx2.poll_interval_ms / 1000.0);
-    if opts.busy_poll {
+    if cfg.iceoryx2.wait == crate::config::WaitMode::BusyPoll {
         while !shared.shutdown.load(Ordering::Relaxed) {
             hot.iteration(&reset)?;
         }
