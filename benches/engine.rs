@@ -1,6 +1,8 @@
 //! Engine throughput: samples per second on one core with 1000 sensors (criterion).
 //! Run: `cargo bench --bench engine`.
 
+#![allow(clippy::unwrap_used)] // A benchmark harness: a failure aborts the run with its line.
+
 use std::hint::black_box;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};

@@ -9,6 +9,8 @@
 //! Every 10th sample is a 100 Gal spike (EAT(350) = 36 Gal) and auto reset with a zero quiet time
 //! clears the alarm on the next sample, so every spike raises and every following sample clears.
 
+#![allow(clippy::unwrap_used)] // A benchmark harness: a failure aborts the run with its line.
+
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
