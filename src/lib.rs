@@ -10,4 +10,5 @@ pub mod demo;
 pub mod eat;
 pub mod io;
 pub mod service;
+pub mod sim;
 pub mod types;

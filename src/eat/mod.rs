@@ -5,6 +5,8 @@
 //! first point the first value applies, above the last point the last value applies and the lookup
 //! says so (the engine raises a health warning).
 
+pub mod derive;
+
 use std::fmt;
 
 use serde::Serialize;

@@ -1,0 +1,3 @@
+//! The embedded train–track–bridge simulator and the EAT sweep built on it.
+
+pub mod sweep;
