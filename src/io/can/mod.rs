@@ -1,0 +1,10 @@
+//! SocketCAN: the frame codec of DESIGN.md §4 ([`codec`], pure) and the blocking socket adapters that
+//! read samples and train reports and write brake alarms and the heartbeat ([`socket`]).
+pub mod codec;
+pub mod socket;
+
+pub use codec::{
+    AlarmFrame, BusError, CanCodec, CanIdMap, CanIdMapError, DecodeError, Decoded, EncodeError,
+    HeartbeatFrame, RawFrame, SensorNode,
+};
+pub use socket::{CanInput, CanInputConfig, CanIoError, CanOutput};
