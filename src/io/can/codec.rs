@@ -556,7 +556,11 @@ impl CanCodec {
                 dlc,
             });
         }
-        let id = can_id & u32::from(CAN_SFF_MAX_ID);
+        let id = can_id & CAN_ERR_MASK;
+        if id > u32::from(CAN_SFF_MAX_ID) {
+            // A standard frame with bits above the 11-bit ID set: none of ours.
+            return Err(DecodeError::UnknownId { id, dlc });
+        }
         if can_id & CAN_RTR_FLAG != 0 {
             return Err(DecodeError::RemoteFrame { id, dlc });
         }
