@@ -9,7 +9,7 @@ use railquake::types::{AccelSample, AlarmState, BrakeAlarm, Mode, Status, TrainR
 
 fn dbc() -> Dbc {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/deploy/railquake.dbc");
-    let text = std::fs::read_to_string(path).unwrap();
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
     Dbc::try_from(text.as_str()).unwrap_or_else(|e| panic!("{path} does not parse: {e:?}"))
 }
 
@@ -37,7 +37,11 @@ fn check_layout(msg: &can_dbc::Message, table: &[Signal]) {
     code_names.sort_unstable();
     assert_eq!(dbc_names, code_names, "{}: signal set", msg.name);
     for want in table {
-        let got = msg.signals.iter().find(|s| s.name == want.name).unwrap();
+        let got = msg
+            .signals
+            .iter()
+            .find(|s| s.name == want.name)
+            .expect("checked: same signal set");
         let what = format!("{}.{}", msg.name, want.name);
         assert_eq!(
             got.start_bit,
@@ -75,7 +79,11 @@ fn check_layout(msg: &can_dbc::Message, table: &[Signal]) {
 
 /// Reads a signal from a frame the way the DBC defines it, one bit at a time.
 fn dbc_get(msg: &can_dbc::Message, name: &str, data: &[u8; 8]) -> f64 {
-    let s = msg.signals.iter().find(|s| s.name == name).unwrap();
+    let s = msg
+        .signals
+        .iter()
+        .find(|s| s.name == name)
+        .unwrap_or_else(|| panic!("{}: no signal {name}", msg.name));
     let mut raw: u64 = 0;
     for i in 0..s.size {
         let bit = s.start_bit + i;
@@ -91,7 +99,11 @@ fn dbc_get(msg: &can_dbc::Message, name: &str, data: &[u8; 8]) -> f64 {
 
 /// Writes a physical value into a frame the way the DBC defines it, one bit at a time.
 fn dbc_put(msg: &can_dbc::Message, name: &str, physical: f64, data: &mut [u8; 8]) {
-    let s = msg.signals.iter().find(|s| s.name == name).unwrap();
+    let s = msg
+        .signals
+        .iter()
+        .find(|s| s.name == name)
+        .unwrap_or_else(|| panic!("{}: no signal {name}", msg.name));
     let raw = ((physical - s.offset) / s.factor).round() as i64 as u64;
     for i in 0..s.size {
         let bit = s.start_bit + i;
@@ -101,7 +113,7 @@ fn dbc_put(msg: &can_dbc::Message, name: &str, physical: f64, data: &mut [u8; 8]
 }
 
 fn codec() -> CanCodec {
-    CanCodec::new(CanIdMap::default()).unwrap()
+    CanCodec::new(CanIdMap::default()).expect("the default ID map is valid")
 }
 
 #[test]

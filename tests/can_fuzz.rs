@@ -13,7 +13,7 @@ use rand_chacha::ChaCha8Rng;
 const FUZZ_FRAMES: u32 = 1_000_000;
 
 fn codec() -> CanCodec {
-    CanCodec::new(CanIdMap::default()).unwrap()
+    CanCodec::new(CanIdMap::default()).expect("the default ID map is valid")
 }
 
 #[test]
