@@ -1,0 +1,681 @@
+//! Real SocketCAN tests, run inside the vcan VM by `tests/vm/run-can-tests` (which runs them with
+//! `--ignored` and fails unless every one of them ran and passed). On a host they are ignored by a
+//! plain `cargo test`, and fail loudly if forced to run outside the VM: this kernel has no CAN.
+//!
+//! Each test makes its own vcan interface, so the tests do not see each other's frames. can-utils
+//! (`cansend`, `candump`) serve as the independent writer and reader.
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, mpsc};
+use std::time::{Duration, Instant};
+
+use railquake::io::can::codec::FRAME_LEN;
+use railquake::io::can::{
+    AlarmFrame, CanCodec, CanIdMap, CanInput, CanInputConfig, CanOutput, DecodeError,
+    HeartbeatFrame, RawFrame,
+};
+use railquake::io::input::conformance::{self, Rig};
+use railquake::io::input::{InputEvent, InputSource, wall_clock_ns};
+use railquake::types::{AccelSample, AlarmState, BrakeAlarm, Mode, Status, TrainReport};
+use socketcan::{CanFrame, CanSocket, EmbeddedFrame, Socket, StandardId};
+
+const NEEDS_VM: &str =
+    "run inside the vcan VM: tests/vm/run-can-tests (this host's kernel has no CAN)";
+
+fn require_vm() {
+    assert_eq!(
+        std::env::var("IN_VCAN_VM").as_deref(),
+        Ok("1"),
+        "IN_VCAN_VM is not 1: {NEEDS_VM}"
+    );
+}
+
+fn codec() -> CanCodec {
+    CanCodec::new(CanIdMap::default()).expect("the default ID map is valid")
+}
+
+/// Runs busybox's `ip` (installed by tests/vm/setup; iproute2 is not needed).
+fn ip(args: &[&str]) {
+    let st = Command::new("/bin/busybox")
+        .arg("ip")
+        .args(args)
+        .status()
+        .expect("run busybox ip");
+    assert!(st.success(), "ip {args:?} failed: {st}");
+}
+
+/// A vcan interface of one test, removed again when dropped.
+struct Vcan {
+    name: &'static str,
+}
+
+impl Vcan {
+    fn new(name: &'static str) -> Self {
+        require_vm();
+        let _ = Command::new("/bin/busybox")
+            .args(["ip", "link", "del", name])
+            .stderr(Stdio::null())
+            .status();
+        ip(&["link", "add", "dev", name, "type", "vcan"]);
+        ip(&["link", "set", name, "up"]);
+        Self { name }
+    }
+    fn set(&self, state: &str) {
+        ip(&["link", "set", self.name, state]);
+    }
+}
+
+impl Drop for Vcan {
+    fn drop(&mut self) {
+        let _ = Command::new("/bin/busybox")
+            .args(["ip", "link", "del", self.name])
+            .status();
+    }
+}
+
+fn input(iface: &str) -> CanInput {
+    CanInput::open(CanInputConfig::new(iface), codec()).expect("open CAN input")
+}
+
+/// A plain socketcan writer, independent of our `recvmsg` reader.
+fn writer(iface: &str) -> CanSocket {
+    CanSocket::open(iface).expect("open writer socket")
+}
+
+fn write(sock: &CanSocket, f: RawFrame) {
+    let id = StandardId::new(f.id).expect("11-bit id");
+    sock.write_frame(&CanFrame::new(id, &f.data).expect("8 bytes"))
+        .expect("write frame");
+}
+
+fn cansend(iface: &str, frame: &str) {
+    let st = Command::new("cansend")
+        .args([iface, frame])
+        .status()
+        .expect("run cansend");
+    assert!(st.success(), "cansend {iface} {frame}: {st}");
+}
+
+/// Polls until `want` events arrived, failing after the conformance deadline.
+fn collect(src: &mut CanInput, want: usize) -> Vec<InputEvent> {
+    conformance::collect(src, want)
+}
+
+/// Polls for `dur` and returns whatever came.
+fn drain_for(src: &mut CanInput, dur: Duration) -> Vec<InputEvent> {
+    let mut got = Vec::new();
+    let end = Instant::now() + dur;
+    while Instant::now() < end {
+        src.poll(Duration::from_millis(20), &mut |e| got.push(e))
+            .expect("poll");
+    }
+    got
+}
+
+struct CanRig {
+    vcan: Vcan,
+    tx: CanSocket,
+    source: CanInput,
+    train_seq: u8,
+}
+
+impl Rig for CanRig {
+    type Source = CanInput;
+    const SEQ_BITS: u32 = 8;
+    const ACCEL_RESOLUTION_GAL: f32 = 0.05;
+    const SPEED_RESOLUTION_KMH: f32 = 0.005;
+
+    fn source(&mut self) -> &mut CanInput {
+        &mut self.source
+    }
+    fn send_accel(&mut self, sensor_id: u32, seq: u32, accel_gal: [f32; 3]) {
+        let s = AccelSample {
+            t_ns: 0,
+            sensor_id,
+            seq,
+            accel_gal,
+            status: 0,
+        };
+        write(&self.tx, codec().encode_accel(&s).expect("encodable"));
+    }
+    fn send_train(&mut self, train_id: u32, speed_kmh: f32, flags: u32) {
+        let r = TrainReport {
+            t_ns: 0,
+            position_m: 0.0,
+            train_id,
+            speed_kmh,
+            flags,
+        };
+        self.train_seq = self.train_seq.wrapping_add(1);
+        write(
+            &self.tx,
+            codec().encode_train(&r, self.train_seq).expect("encodable"),
+        );
+    }
+    fn send_bad(&mut self) {
+        let id = StandardId::new(0x201).expect("11-bit id");
+        self.tx
+            .write_frame(&CanFrame::new(id, &[1, 2, 3]).expect("3 bytes"))
+            .expect("write");
+    }
+    fn reopen(&mut self) {
+        self.source = input(self.vcan.name);
+    }
+}
+
+#[test]
+#[ignore = "needs vcan: run by tests/vm/run-can-tests inside the VM"]
+fn can_input_passes_the_conformance_suite() {
+    let vcan = Vcan::new("rqconf0");
+    let mut rig = CanRig {
+        tx: writer(vcan.name),
+        source: input(vcan.name),
+        vcan,
+        train_seq: 0,
+    };
+    conformance::run_all(&mut rig);
+}
+
+/// Frames written by can-utils' `cansend` (hand-written bytes, not our encoder) decode as DESIGN.md §4
+/// says; a wrong DLC and an unknown ID are reported, not dropped and not fatal.
+#[test]
+#[ignore = "needs vcan: run by tests/vm/run-can-tests inside the VM"]
+fn frames_from_cansend_decode() {
+    let vcan = Vcan::new("rqsend0");
+    let mut src = input(vcan.name);
+    let before = wall_clock_ns();
+    cansend(vcan.name, "201#7B00FBFF4E260704");
+    cansend(vcan.name, "300#EFBEADDEB8880303");
+    cansend(vcan.name, "202#0102");
+    cansend(vcan.name, "123#00");
+    cansend(vcan.name, "081#0000000000000000");
+    let ev = collect(&mut src, 4);
+    let InputEvent::Accel(s) = ev[0] else {
+        panic!("{ev:?}")
+    };
+    assert_eq!((s.sensor_id, s.seq, s.status), (1, 7, 4));
+    for (got, want) in s.accel_gal.iter().zip([12.3, -0.5, 980.6]) {
+        assert!((got - want).abs() < 1e-3, "{got} != {want}");
+    }
+    assert!(
+        s.t_ns >= before,
+        "kernel timestamp {} before send {before}",
+        s.t_ns
+    );
+    let InputEvent::Train(t) = ev[1] else {
+        panic!("{ev:?}")
+    };
+    assert_eq!((t.train_id, t.flags), (0xDEAD_BEEF, 3));
+    assert!((t.speed_kmh - 350.0).abs() < 1e-3);
+    assert!(
+        matches!(
+            ev[2],
+            InputEvent::BadFrame {
+                error: DecodeError::WrongDlc {
+                    id: 0x202,
+                    dlc: 2,
+                    expected: 8
+                },
+                ..
+            }
+        ),
+        "{ev:?}"
+    );
+    assert!(
+        matches!(
+            ev[3],
+            InputEvent::BadFrame {
+                error: DecodeError::UnknownId { id: 0x123, dlc: 1 },
+                ..
+            }
+        ),
+        "{ev:?}"
+    );
+    // Our own heartbeat ID on the input is skipped and counted, not reported as bad.
+    assert!(drain_for(&mut src, Duration::from_millis(200)).is_empty());
+    assert_eq!(src.own_output_frames(), 1);
+}
+
+/// An error frame (here a bus-off written with `cansend`) arrives as a health event.
+#[test]
+#[ignore = "needs vcan: run by tests/vm/run-can-tests inside the VM"]
+fn error_frames_are_health_events() {
+    let vcan = Vcan::new("rqerr0");
+    let mut src = input(vcan.name);
+    cansend(vcan.name, "20000040#0000000000000000");
+    cansend(vcan.name, "20000004#0020000000000000");
+    cansend(vcan.name, "201#0000000000000000");
+    let ev = collect(&mut src, 3);
+    let InputEvent::BusError { error, .. } = ev[0] else {
+        panic!("{ev:?}")
+    };
+    assert!(error.is_bus_off(), "{error:?}");
+    let InputEvent::BusError { error, .. } = ev[1] else {
+        panic!("{ev:?}")
+    };
+    assert!(error.is_error_passive() && !error.is_bus_off(), "{error:?}");
+    assert!(
+        matches!(ev[2], InputEvent::Accel(_)),
+        "the stream goes on: {ev:?}"
+    );
+}
+
+/// Reads `candump -L` lines in a thread, so the test can wait with a deadline.
+struct Candump {
+    child: Child,
+    lines: mpsc::Receiver<String>,
+}
+
+impl Candump {
+    /// Starts candump and returns once it demonstrably receives (a probe frame came back).
+    fn start(iface: &str, probe: &CanSocket) -> Self {
+        let mut child = Command::new("candump")
+            .args(["-L", iface])
+            .stdout(Stdio::piped())
+            .spawn()
+            .expect("run candump");
+        let out = child.stdout.take().expect("piped stdout");
+        let (tx, lines) = mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(out).lines().map_while(Result::ok) {
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        let dump = Self { child, lines };
+        let start = Instant::now();
+        loop {
+            assert!(
+                start.elapsed() < Duration::from_secs(30),
+                "candump never showed the probe frame"
+            );
+            write(
+                probe,
+                RawFrame {
+                    id: 0x7FF,
+                    data: [0; FRAME_LEN],
+                },
+            );
+            if let Ok(line) = dump.lines.recv_timeout(Duration::from_millis(200)) {
+                assert!(
+                    line.contains("7FF#"),
+                    "unexpected first candump line {line}"
+                );
+                break;
+            }
+        }
+        dump
+    }
+
+    /// The next `want` frames other than probes, as (id, data).
+    fn frames(&self, want: usize) -> Vec<(u16, Vec<u8>)> {
+        let mut got = Vec::new();
+        let start = Instant::now();
+        while got.len() < want {
+            let left = Duration::from_secs(30).saturating_sub(start.elapsed());
+            let line = self
+                .lines
+                .recv_timeout(left)
+                .unwrap_or_else(|_| panic!("candump: got {got:?} of {want}"));
+            // "(1712345678.123456) vcan0 080#1100000000016C01"
+            let frame = line
+                .split_whitespace()
+                .nth(2)
+                .unwrap_or_else(|| panic!("bad candump line {line}"));
+            let (id, hex) = frame
+                .split_once('#')
+                .unwrap_or_else(|| panic!("bad candump frame {frame}"));
+            let id = u16::from_str_radix(id, 16).expect("hex id");
+            if id == 0x7FF {
+                continue;
+            }
+            let data = (0..hex.len() / 2)
+                .map(|i| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).expect("hex"))
+                .collect();
+            got.push((id, data));
+        }
+        got
+    }
+}
+
+impl Drop for Candump {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn status(healthy: u32, active_alarms: u32) -> Status {
+    Status {
+        t_ns: 0,
+        mode: Mode::Degraded,
+        healthy_sensors: healthy,
+        configured_sensors: 3,
+        vote_k: 1,
+        vote_n: 2,
+        active_alarms,
+        trains_in_zone: 1,
+        config_hash: 0x0123_4567_89AB_CDEF,
+        eat_hash: 0,
+        rejected_samples: 0,
+        sequence_gaps: 0,
+    }
+}
+
+/// Alarm and heartbeat frames written by `CanOutput` are read by can-utils' `candump`.
+#[test]
+#[ignore = "needs vcan: run by tests/vm/run-can-tests inside the VM"]
+fn alarm_and_heartbeat_frames_reach_candump() {
+    let vcan = Vcan::new("rqdump0");
+    let dump = Candump::start(vcan.name, &writer(vcan.name));
+    let mut out = CanOutput::open(vcan.name, codec()).expect("open output");
+    let alarm = BrakeAlarm {
+        t_ns: 1,
+        sample_t_ns: 1,
+        episode_id: 1,
+        train_id: 17,
+        sensor_id: 1,
+        level: 0,
+        state: AlarmState::Raised,
+        pga_gal: 36.4,
+        threshold_gal: 36.0,
+        speed_kmh: 350.0,
+    };
+    out.send_alarm(&alarm).expect("send alarm");
+    for _ in 0..3 {
+        out.send_heartbeat(&status(2, 1)).expect("send heartbeat");
+    }
+    let frames = dump.frames(4);
+    assert_eq!(
+        frames[0],
+        (0x080, vec![17, 0, 0, 0, 0, 1, 0x6C, 0x01]),
+        "brake alarm bytes"
+    );
+    let a = AlarmFrame::decode(frames[0].0, &frames[0].1).expect("alarm");
+    assert_eq!((a.train_id, a.state), (17, 1));
+    for (i, (id, data)) in frames[1..].iter().enumerate() {
+        assert_eq!(*id, 0x081);
+        let h = HeartbeatFrame::decode(*id, data).expect("heartbeat");
+        assert_eq!(
+            h,
+            HeartbeatFrame {
+                mode: 1,
+                healthy_sensors: 2,
+                active_alarms: 1,
+                counter: i as u8,
+                config_hash_lo32: 0x89AB_CDEF
+            }
+        );
+    }
+}
+
+/// Interface down and up, and removed and re-created, mid-run: `LinkDown` then `LinkUp`, frames flow
+/// again on the same `CanInput`, the writer reports the outage and recovers; nothing panics.
+#[test]
+#[ignore = "needs vcan: run by tests/vm/run-can-tests inside the VM"]
+fn link_down_and_up_reconnects() {
+    let vcan = Vcan::new("rqlink0");
+    let mut src = input(vcan.name);
+    let mut out = CanOutput::open(vcan.name, codec()).expect("open output");
+    let tx = writer(vcan.name);
+    let sample = |seq| {
+        codec()
+            .encode_accel(&AccelSample {
+                sensor_id: 1,
+                seq,
+                ..Default::default()
+            })
+            .expect("frame")
+    };
+
+    write(&tx, sample(1));
+    assert!(matches!(collect(&mut src, 1)[0], InputEvent::Accel(s) if s.seq == 1));
+
+    vcan.set("down");
+    let ev = collect(&mut src, 1);
+    assert!(
+        matches!(
+            ev[0],
+            InputEvent::LinkDown {
+                errno: libc::ENETDOWN,
+                ..
+            }
+        ),
+        "{ev:?}"
+    );
+    assert!(!src.is_link_up());
+    assert!(
+        out.send_heartbeat(&status(0, 0)).is_err(),
+        "writing to a down link must fail"
+    );
+    assert!(
+        drain_for(&mut src, Duration::from_millis(300)).is_empty(),
+        "events while down"
+    );
+
+    vcan.set("up");
+    let ev = collect(&mut src, 1);
+    assert!(matches!(ev[0], InputEvent::LinkUp { .. }), "{ev:?}");
+    write(&writer(vcan.name), sample(2));
+    assert!(matches!(collect(&mut src, 1)[0], InputEvent::Accel(s) if s.seq == 2));
+    out.send_heartbeat(&status(1, 0))
+        .expect("the writer reconnects after the link is back");
+
+    // Removed altogether: the socket is gone, reconnecting fails until it exists again.
+    ip(&["link", "del", vcan.name]);
+    let ev = collect(&mut src, 1);
+    assert!(matches!(ev[0], InputEvent::LinkDown { .. }), "{ev:?}");
+    assert!(
+        drain_for(&mut src, Duration::from_millis(300)).is_empty(),
+        "events while removed"
+    );
+    ip(&["link", "add", "dev", vcan.name, "type", "vcan"]);
+    assert!(
+        drain_for(&mut src, Duration::from_millis(300)).is_empty(),
+        "LinkUp before the interface is up"
+    );
+    vcan.set("up");
+    let ev = collect(&mut src, 1);
+    assert!(matches!(ev[0], InputEvent::LinkUp { .. }), "{ev:?}");
+    write(&writer(vcan.name), sample(3));
+    assert!(matches!(collect(&mut src, 1)[0], InputEvent::Accel(s) if s.seq == 3));
+}
+
+/// An interface that exists but is down at startup: `LinkDown` first, then `LinkUp` when it comes up.
+#[test]
+#[ignore = "needs vcan: run by tests/vm/run-can-tests inside the VM"]
+fn input_opened_on_a_down_link_waits_for_it() {
+    let vcan = Vcan::new("rqlate0");
+    vcan.set("down");
+    let mut src = input(vcan.name);
+    assert!(matches!(
+        collect(&mut src, 1)[0],
+        InputEvent::LinkDown { .. }
+    ));
+    assert!(drain_for(&mut src, Duration::from_millis(200)).is_empty());
+    vcan.set("up");
+    assert!(matches!(collect(&mut src, 1)[0], InputEvent::LinkUp { .. }));
+}
+
+/// Sends `total` samples from a writer thread in bursts of `burst` with `pause` between bursts,
+/// while this thread reads. Returns every event read, and the send times by seq for latency.
+fn paced_run(
+    iface: &'static str,
+    total: u32,
+    burst: u32,
+    pause: Duration,
+) -> (Vec<(InputEvent, u64)>, Arc<Vec<AtomicU64>>) {
+    let mut src = input(iface);
+    let sent_at: Arc<Vec<AtomicU64>> = Arc::new((0..total).map(|_| AtomicU64::new(0)).collect());
+    let times = Arc::clone(&sent_at);
+    let sender = std::thread::spawn(move || {
+        let tx = writer(iface);
+        let c = codec();
+        for seq in 0..total {
+            let f = c
+                .encode_accel(&AccelSample {
+                    sensor_id: 9,
+                    seq,
+                    ..Default::default()
+                })
+                .expect("frame");
+            times[seq as usize].store(wall_clock_ns(), Ordering::Release);
+            write(&tx, f);
+            if (seq + 1) % burst == 0 {
+                std::thread::sleep(pause);
+            }
+        }
+    });
+    let mut got = Vec::with_capacity(total as usize);
+    let start = Instant::now();
+    while got.len() < total as usize && start.elapsed() < Duration::from_secs(120) {
+        src.poll(Duration::from_millis(100), &mut |e| {
+            got.push((e, wall_clock_ns()))
+        })
+        .expect("poll");
+    }
+    sender.join().expect("sender thread");
+    got.extend(
+        drain_for(&mut src, Duration::from_millis(200))
+            .into_iter()
+            .map(|e| (e, 0)),
+    );
+    (got, sent_at)
+}
+
+/// 20 000 samples in paced bursts of 100 all arrive, in order, with no drop reported.
+#[test]
+#[ignore = "needs vcan: run by tests/vm/run-can-tests inside the VM"]
+fn paced_bursts_arrive_without_drops() {
+    let vcan = Vcan::new("rqburst0");
+    let total = 20_000;
+    let (got, _) = paced_run(vcan.name, total, 100, Duration::from_millis(2));
+    let seqs: Vec<u32> = got
+        .iter()
+        .map(|(e, _)| match e {
+            InputEvent::Accel(s) => s.seq,
+            other => panic!("unexpected {other:?}"),
+        })
+        .collect();
+    let want: Vec<u32> = (0..total).map(|s| s & 0xFF).collect();
+    assert_eq!(seqs.len(), want.len(), "frames lost");
+    assert_eq!(seqs, want, "frames reordered");
+}
+
+/// An unpaced burst into a small receive buffer overflows it; the loss is reported, not silent:
+/// frames received + frames the kernel says it dropped = frames sent.
+#[test]
+#[ignore = "needs vcan: run by tests/vm/run-can-tests inside the VM"]
+fn overflow_is_counted_not_silent() {
+    let vcan = Vcan::new("rqovfl0");
+    let config = CanInputConfig {
+        rcvbuf_bytes: 4096,
+        ..CanInputConfig::new(vcan.name)
+    };
+    let mut src = CanInput::open(config, codec()).expect("open");
+    let tx = writer(vcan.name);
+    let total = 2000u32;
+    for seq in 0..total {
+        write(
+            &tx,
+            codec()
+                .encode_accel(&AccelSample {
+                    sensor_id: 1,
+                    seq,
+                    ..Default::default()
+                })
+                .expect("frame"),
+        );
+    }
+    // One more frame after the burst carries the final drop count.
+    let events = drain_for(&mut src, Duration::from_millis(500));
+    write(
+        &tx,
+        codec()
+            .encode_accel(&AccelSample {
+                sensor_id: 1,
+                seq: total,
+                ..Default::default()
+            })
+            .expect("frame"),
+    );
+    let events: Vec<InputEvent> = events
+        .into_iter()
+        .chain(drain_for(&mut src, Duration::from_millis(500)))
+        .collect();
+    let received = events
+        .iter()
+        .filter(|e| matches!(e, InputEvent::Accel(_)))
+        .count() as u32;
+    let dropped: u32 = events
+        .iter()
+        .map(|e| {
+            if let InputEvent::Overflow { dropped, .. } = e {
+                *dropped
+            } else {
+                0
+            }
+        })
+        .sum();
+    assert!(
+        dropped > 0,
+        "a 4 KiB buffer must overflow with {total} frames: {received} received"
+    );
+    assert_eq!(
+        received + dropped,
+        total + 1,
+        "received {received} + dropped {dropped}"
+    );
+}
+
+/// Frame written → sample delivered by `CanInput::poll`, on vcan inside a TCG guest (one vCPU shared by
+/// writer and reader): prints p50/p99/max. A timing never decides the verdict; completeness does.
+#[test]
+#[ignore = "needs vcan: run by tests/vm/run-can-tests inside the VM"]
+fn write_to_read_latency() {
+    let vcan = Vcan::new("rqlat0");
+    let total = 2000;
+    let (got, sent_at) = paced_run(vcan.name, total, 1, Duration::from_millis(1));
+    let mut hist =
+        hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("histogram");
+    let mut kernel =
+        hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("histogram");
+    for (i, (e, read_ns)) in got.iter().enumerate() {
+        let InputEvent::Accel(s) = e else {
+            panic!("unexpected {e:?}")
+        };
+        let sent = sent_at[i].load(Ordering::Acquire);
+        assert_eq!(s.seq, i as u32 & 0xFF);
+        hist.record(read_ns.saturating_sub(sent).max(1))
+            .expect("record");
+        kernel
+            .record(s.t_ns.saturating_sub(sent).max(1))
+            .expect("record");
+    }
+    assert_eq!(got.len(), total as usize, "frames lost");
+    let us = |h: &hdrhistogram::Histogram<u64>, q| h.value_at_quantile(q) as f64 / 1000.0;
+    println!(
+        "CAN vcan latency (TCG guest, 1 vCPU, {total} frames at 1 kHz): write->poll p50 {:.0} us p99 {:.0} us max {:.0} us; \
+         write->kernel rx stamp p50 {:.0} us p99 {:.0} us",
+        us(&hist, 0.5),
+        us(&hist, 0.99),
+        hist.max() as f64 / 1000.0,
+        us(&kernel, 0.5),
+        us(&kernel, 0.99)
+    );
+}
+
+/// The host's target dir is visible in the guest: the `railquake` binary runs there (the daemon's
+/// end-to-end tests build on this).
+#[test]
+#[ignore = "needs vcan: run by tests/vm/run-can-tests inside the VM"]
+fn railquake_binary_runs_in_the_guest() {
+    require_vm();
+    let st = Command::new(env!("CARGO_BIN_EXE_railquake"))
+        .status()
+        .expect("run railquake");
+    assert!(st.success(), "railquake exited with {st}");
+}
