@@ -5,114 +5,23 @@
 //! Each test makes its own vcan interface, so the tests do not see each other's frames. can-utils
 //! (`cansend`, `candump`) serve as the independent writer and reader.
 
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
+mod vmsupport;
+
+use std::process::Command;
+use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, mpsc};
 use std::time::{Duration, Instant};
 
-use railquake::io::can::codec::FRAME_LEN;
 use railquake::io::can::{
-    AlarmFrame, CanCodec, CanIdMap, CanInput, CanInputConfig, CanOutput, DecodeError,
-    HeartbeatFrame, RawFrame,
+    AlarmFrame, CanInput, CanInputConfig, CanOutput, DecodeError, HeartbeatFrame,
 };
 use railquake::io::input::conformance::{self, Rig};
 use railquake::io::input::{InputEvent, InputSource, wall_clock_ns};
 use railquake::types::{AccelSample, AlarmState, BrakeAlarm, Mode, Status, TrainReport};
-use socketcan::{CanFrame, CanSocket, EmbeddedFrame, Socket, StandardId};
-
-const NEEDS_VM: &str =
-    "run inside the vcan VM: tests/vm/run-can-tests (this host's kernel has no CAN)";
-
-fn require_vm() {
-    assert_eq!(
-        std::env::var("IN_VCAN_VM").as_deref(),
-        Ok("1"),
-        "IN_VCAN_VM is not 1: {NEEDS_VM}"
-    );
-}
-
-fn codec() -> CanCodec {
-    CanCodec::new(CanIdMap::default()).expect("the default ID map is valid")
-}
-
-/// Runs busybox's `ip` (installed by tests/vm/setup; iproute2 is not needed).
-fn ip(args: &[&str]) {
-    let st = Command::new("/bin/busybox")
-        .arg("ip")
-        .args(args)
-        .status()
-        .expect("run busybox ip");
-    assert!(st.success(), "ip {args:?} failed: {st}");
-}
-
-/// A vcan interface of one test, removed again when dropped.
-struct Vcan {
-    name: &'static str,
-}
-
-impl Vcan {
-    fn new(name: &'static str) -> Self {
-        require_vm();
-        let _ = Command::new("/bin/busybox")
-            .args(["ip", "link", "del", name])
-            .stderr(Stdio::null())
-            .status();
-        ip(&["link", "add", "dev", name, "type", "vcan"]);
-        ip(&["link", "set", name, "up"]);
-        Self { name }
-    }
-    fn set(&self, state: &str) {
-        ip(&["link", "set", self.name, state]);
-    }
-}
-
-impl Drop for Vcan {
-    fn drop(&mut self) {
-        let _ = Command::new("/bin/busybox")
-            .args(["ip", "link", "del", self.name])
-            .status();
-    }
-}
-
-fn input(iface: &str) -> CanInput {
-    CanInput::open(CanInputConfig::new(iface), codec()).expect("open CAN input")
-}
-
-/// A plain socketcan writer, independent of our `recvmsg` reader.
-fn writer(iface: &str) -> CanSocket {
-    CanSocket::open(iface).expect("open writer socket")
-}
-
-fn write(sock: &CanSocket, f: RawFrame) {
-    let id = StandardId::new(f.id).expect("11-bit id");
-    sock.write_frame(&CanFrame::new(id, &f.data).expect("8 bytes"))
-        .expect("write frame");
-}
-
-fn cansend(iface: &str, frame: &str) {
-    let st = Command::new("cansend")
-        .args([iface, frame])
-        .status()
-        .expect("run cansend");
-    assert!(st.success(), "cansend {iface} {frame}: {st}");
-}
-
-/// Polls until `want` events arrived, failing after the conformance deadline.
-fn collect(src: &mut CanInput, want: usize) -> Vec<InputEvent> {
-    conformance::collect(src, want)
-}
-
-/// Polls for `dur` and returns whatever came.
-fn drain_for(src: &mut CanInput, dur: Duration) -> Vec<InputEvent> {
-    let mut got = Vec::new();
-    let end = Instant::now() + dur;
-    while Instant::now() < end {
-        src.poll(Duration::from_millis(20), &mut |e| got.push(e))
-            .expect("poll");
-    }
-    got
-}
+use socketcan::{CanFrame, CanSocket, EmbeddedFrame, Frame, Socket, StandardId};
+use vmsupport::{
+    Candump, Vcan, cansend, codec, collect, drain_for, input, ip, require_vm, write, writer,
+};
 
 struct CanRig {
     vcan: Vcan,
@@ -260,92 +169,6 @@ fn error_frames_are_health_events() {
         matches!(ev[2], InputEvent::Accel(_)),
         "the stream goes on: {ev:?}"
     );
-}
-
-/// Reads `candump -L` lines in a thread, so the test can wait with a deadline.
-struct Candump {
-    child: Child,
-    lines: mpsc::Receiver<String>,
-}
-
-impl Candump {
-    /// Starts candump and returns once it demonstrably receives (a probe frame came back).
-    fn start(iface: &str, probe: &CanSocket) -> Self {
-        let mut child = Command::new("candump")
-            .args(["-L", iface])
-            .stdout(Stdio::piped())
-            .spawn()
-            .expect("run candump");
-        let out = child.stdout.take().expect("piped stdout");
-        let (tx, lines) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(out).lines().map_while(Result::ok) {
-                if tx.send(line).is_err() {
-                    break;
-                }
-            }
-        });
-        let dump = Self { child, lines };
-        let start = Instant::now();
-        loop {
-            assert!(
-                start.elapsed() < Duration::from_secs(30),
-                "candump never showed the probe frame"
-            );
-            write(
-                probe,
-                RawFrame {
-                    id: 0x7FF,
-                    data: [0; FRAME_LEN],
-                },
-            );
-            if let Ok(line) = dump.lines.recv_timeout(Duration::from_millis(200)) {
-                assert!(
-                    line.contains("7FF#"),
-                    "unexpected first candump line {line}"
-                );
-                break;
-            }
-        }
-        dump
-    }
-
-    /// The next `want` frames other than probes, as (id, data).
-    fn frames(&self, want: usize) -> Vec<(u16, Vec<u8>)> {
-        let mut got = Vec::new();
-        let start = Instant::now();
-        while got.len() < want {
-            let left = Duration::from_secs(30).saturating_sub(start.elapsed());
-            let line = self
-                .lines
-                .recv_timeout(left)
-                .unwrap_or_else(|_| panic!("candump: got {got:?} of {want}"));
-            // "(1712345678.123456) vcan0 080#1100000000016C01"
-            let frame = line
-                .split_whitespace()
-                .nth(2)
-                .unwrap_or_else(|| panic!("bad candump line {line}"));
-            let (id, hex) = frame
-                .split_once('#')
-                .unwrap_or_else(|| panic!("bad candump frame {frame}"));
-            let id = u16::from_str_radix(id, 16).expect("hex id");
-            if id == 0x7FF {
-                continue;
-            }
-            let data = (0..hex.len() / 2)
-                .map(|i| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).expect("hex"))
-                .collect();
-            got.push((id, data));
-        }
-        got
-    }
-}
-
-impl Drop for Candump {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
 }
 
 fn status(healthy: u32, active_alarms: u32) -> Status {
@@ -500,28 +323,29 @@ fn input_opened_on_a_down_link_waits_for_it() {
     assert!(matches!(collect(&mut src, 1)[0], InputEvent::LinkUp { .. }));
 }
 
-/// Sends `total` samples from a writer thread in bursts of `burst` with `pause` between bursts,
-/// while this thread reads. Returns every event read, and the send times by seq for latency.
-fn paced_run(
+/// Send times by seq, written by the sender thread, read for latency.
+type SentAt = Arc<Vec<AtomicU64>>;
+
+/// Starts a writer thread that sends `total` samples of sensor 9 in bursts of `burst` with `pause`
+/// between bursts, recording each frame's send time.
+fn spawn_paced_sender(
     iface: &'static str,
     total: u32,
     burst: u32,
     pause: Duration,
-) -> (Vec<(InputEvent, u64)>, Arc<Vec<AtomicU64>>) {
-    let mut src = input(iface);
-    let sent_at: Arc<Vec<AtomicU64>> = Arc::new((0..total).map(|_| AtomicU64::new(0)).collect());
+) -> (std::thread::JoinHandle<()>, SentAt) {
+    let sent_at: SentAt = Arc::new((0..total).map(|_| AtomicU64::new(0)).collect());
     let times = Arc::clone(&sent_at);
     let sender = std::thread::spawn(move || {
         let tx = writer(iface);
         let c = codec();
         for seq in 0..total {
-            let f = c
-                .encode_accel(&AccelSample {
-                    sensor_id: 9,
-                    seq,
-                    ..Default::default()
-                })
-                .expect("frame");
+            let sample = AccelSample {
+                sensor_id: 9,
+                seq,
+                ..Default::default()
+            };
+            let f = c.encode_accel(&sample).expect("frame");
             times[seq as usize].store(wall_clock_ns(), Ordering::Release);
             write(&tx, f);
             if (seq + 1) % burst == 0 {
@@ -529,6 +353,19 @@ fn paced_run(
             }
         }
     });
+    (sender, sent_at)
+}
+
+/// Paced sender (see [`spawn_paced_sender`]) while this thread reads with `CanInput`. Returns every
+/// event read with the wall-clock time it was handed over, and the send times.
+fn paced_run(
+    iface: &'static str,
+    total: u32,
+    burst: u32,
+    pause: Duration,
+) -> (Vec<(InputEvent, u64)>, SentAt) {
+    let mut src = input(iface);
+    let (sender, sent_at) = spawn_paced_sender(iface, total, burst, pause);
     let mut got = Vec::with_capacity(total as usize);
     let start = Instant::now();
     while got.len() < total as usize && start.elapsed() < Duration::from_secs(120) {
@@ -544,6 +381,21 @@ fn paced_run(
             .map(|e| (e, 0)),
     );
     (got, sent_at)
+}
+
+fn histogram() -> hdrhistogram::Histogram<u64> {
+    hdrhistogram::Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("histogram")
+}
+
+/// "p50 X us p99 Y us max Z us".
+fn summary(h: &hdrhistogram::Histogram<u64>) -> String {
+    let us = |ns: u64| ns as f64 / 1000.0;
+    format!(
+        "p50 {:.0} us p99 {:.0} us max {:.0} us",
+        us(h.value_at_quantile(0.5)),
+        us(h.value_at_quantile(0.99)),
+        us(h.max())
+    )
 }
 
 /// 20 000 samples in paced bursts of 100 all arrive, in order, with no drop reported.
@@ -639,32 +491,66 @@ fn write_to_read_latency() {
     let vcan = Vcan::new("rqlat0");
     let total = 2000;
     let (got, sent_at) = paced_run(vcan.name, total, 1, Duration::from_millis(1));
-    let mut hist =
-        hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("histogram");
-    let mut kernel =
-        hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("histogram");
+    let (mut poll, mut kernel) = (histogram(), histogram());
     for (i, (e, read_ns)) in got.iter().enumerate() {
         let InputEvent::Accel(s) = e else {
             panic!("unexpected {e:?}")
         };
         let sent = sent_at[i].load(Ordering::Acquire);
         assert_eq!(s.seq, i as u32 & 0xFF);
-        hist.record(read_ns.saturating_sub(sent).max(1))
+        poll.record(read_ns.saturating_sub(sent).max(1))
             .expect("record");
         kernel
             .record(s.t_ns.saturating_sub(sent).max(1))
             .expect("record");
     }
     assert_eq!(got.len(), total as usize, "frames lost");
-    let us = |h: &hdrhistogram::Histogram<u64>, q| h.value_at_quantile(q) as f64 / 1000.0;
     println!(
-        "CAN vcan latency (TCG guest, 1 vCPU, {total} frames at 1 kHz): write->poll p50 {:.0} us p99 {:.0} us max {:.0} us; \
-         write->kernel rx stamp p50 {:.0} us p99 {:.0} us",
-        us(&hist, 0.5),
-        us(&hist, 0.99),
-        hist.max() as f64 / 1000.0,
-        us(&kernel, 0.5),
-        us(&kernel, 0.99)
+        "CAN latency, blocking CanInput (TCG guest, 1 vCPU, {total} frames at 1 kHz): write->poll {}; write->kernel rx stamp {}",
+        summary(&poll),
+        summary(&kernel)
+    );
+}
+
+/// The same paced stream read by socketcan's tokio socket on a current_thread runtime, to compare
+/// with the blocking reader of the hot path (DESIGN.md §1). Prints, asserts completeness only.
+#[test]
+#[ignore = "needs vcan: run by tests/vm/run-can-tests inside the VM"]
+fn tokio_reader_latency_for_comparison() {
+    let vcan = Vcan::new("rqtokio0");
+    let total = 2000u32;
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .expect("runtime");
+    let (hist, sender) = rt.block_on(async {
+        let sock = socketcan::tokio::CanSocket::open(vcan.name).expect("open tokio socket");
+        let (sender, sent_at) = spawn_paced_sender(vcan.name, total, 1, Duration::from_millis(1));
+        let mut hist = histogram();
+        let c = codec();
+        for i in 0..total {
+            let frame = tokio::time::timeout(Duration::from_secs(20), sock.read_frame())
+                .await
+                .unwrap_or_else(|_| panic!("frame {i} of {total} did not come"))
+                .expect("read");
+            let read_ns = wall_clock_ns();
+            let sent = sent_at[i as usize].load(Ordering::Acquire);
+            let Ok(railquake::io::can::Decoded::Accel(s)) =
+                c.decode(frame.id_word(), frame.data(), read_ns)
+            else {
+                panic!("not a sample: {frame:?}")
+            };
+            assert_eq!(s.seq, i & 0xFF);
+            hist.record(read_ns.saturating_sub(sent).max(1))
+                .expect("record");
+        }
+        (hist, sender)
+    });
+    sender.join().expect("sender thread");
+    assert_eq!(hist.len(), u64::from(total));
+    println!(
+        "CAN latency, tokio socketcan reader (TCG guest, 1 vCPU, {total} frames at 1 kHz): write->read {}",
+        summary(&hist)
     );
 }
 
