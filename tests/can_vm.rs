@@ -5,7 +5,12 @@
 //! Each test makes its own vcan interface, so the tests do not see each other's frames. can-utils
 //! (`cansend`, `candump`) serve as the independent writer and reader.
 
+#[path = "vmsupport/alloc_count.rs"]
+mod alloc_count;
 mod vmsupport;
+
+#[global_allocator]
+static COUNTING: alloc_count::Counting = alloc_count::Counting;
 
 use std::process::Command;
 use std::sync::Arc;
@@ -551,6 +556,61 @@ fn tokio_reader_latency_for_comparison() {
     println!(
         "CAN latency, tokio socketcan reader (TCG guest, 1 vCPU, {total} frames at 1 kHz): write->read {}",
         summary(&hist)
+    );
+}
+
+/// `CanInput::poll` allocates nothing on the hot path: samples, train reports, bad frames and error
+/// frames, 500 frames in 10 rounds, counted by the per-thread counting allocator.
+#[test]
+#[ignore = "needs vcan: run by tests/vm/run-can-tests inside the VM"]
+fn poll_allocates_nothing() {
+    let vcan = Vcan::new("rqalloc0");
+    let mut src = input(vcan.name);
+    let tx = writer(vcan.name);
+    let c = codec();
+    let events = std::cell::Cell::new(0usize);
+    let mut allocations = 0u64;
+    let mut sink = |_e: InputEvent| events.set(events.get() + 1);
+    for round in 0..10u32 {
+        // Queue this round's frames (outside the counted window: cansend spawns a process).
+        cansend(vcan.name, "20000040#0000000000000000");
+        for seq in 0..47 {
+            let s = AccelSample {
+                sensor_id: 1,
+                seq: round * 47 + seq,
+                ..Default::default()
+            };
+            write(&tx, c.encode_accel(&s).expect("frame"));
+        }
+        let r = TrainReport {
+            train_id: 1,
+            speed_kmh: 300.0,
+            ..Default::default()
+        };
+        write(&tx, c.encode_train(&r, round as u8).expect("frame"));
+        let id = StandardId::new(0x201).expect("11-bit id");
+        tx.write_frame(&CanFrame::new(id, &[1, 2]).expect("2 bytes"))
+            .expect("write");
+        let want = (round as usize + 1) * 50;
+        let before = alloc_count::allocations();
+        let mut polls = 0;
+        while events.get() < want && polls < 1000 {
+            src.poll(Duration::from_millis(100), &mut sink)
+                .expect("poll");
+            polls += 1;
+        }
+        allocations += alloc_count::allocations() - before;
+    }
+    assert_eq!(events.get(), 500, "all frames arrived");
+    assert_eq!(
+        allocations, 0,
+        "CanInput::poll allocated {allocations} times"
+    );
+    let before = alloc_count::allocations();
+    let v = std::hint::black_box(vec![0u8; 64]);
+    assert!(
+        alloc_count::allocations() > before && v.len() == 64,
+        "counting allocator inactive"
     );
 }
 
