@@ -274,7 +274,7 @@ fn link_down_and_up_reconnects() {
         ),
         "{ev:?}"
     );
-    assert!(!src.is_link_up());
+    assert!(!src.is_link_up() && src.raw_fd().is_none());
     assert!(
         out.send_heartbeat(&status(0, 0)).is_err(),
         "writing to a down link must fail"
@@ -287,6 +287,7 @@ fn link_down_and_up_reconnects() {
     vcan.set("up");
     let ev = collect(&mut src, 1);
     assert!(matches!(ev[0], InputEvent::LinkUp { .. }), "{ev:?}");
+    assert!(src.is_link_up() && src.raw_fd().is_some());
     write(&writer(vcan.name), sample(2));
     assert!(matches!(collect(&mut src, 1)[0], InputEvent::Accel(s) if s.seq == 2));
     out.send_heartbeat(&status(1, 0))

@@ -157,6 +157,16 @@ impl CanInput {
         matches!(self.link, Link::Up(_))
     }
 
+    /// The socket's file descriptor while the link is up, for a caller that waits on several inputs
+    /// at once (epoll, an iceoryx2 `WaitSet`); readable means `poll` has work. `None` while the link
+    /// is down: then call `poll` at least every `reconnect_min_ms` so that it can reconnect.
+    pub fn raw_fd(&self) -> Option<RawFd> {
+        match &self.link {
+            Link::Up(sock) => Some(sock.as_raw_fd()),
+            Link::Down { .. } => None,
+        }
+    }
+
     fn go_down(&mut self, errno: i32, sink: &mut dyn FnMut(InputEvent)) {
         let backoff = Duration::from_millis(u64::from(self.config.reconnect_min_ms));
         self.link = Link::Down {
@@ -285,7 +295,8 @@ impl InputSource for CanInput {
             match recv_frame(fd) {
                 Ok(rx) => {
                     n += self.deliver(&rx, sink);
-                    if n >= MAX_EVENTS_PER_POLL {
+                    // One frame gives at most two events: stop before the limit could be passed.
+                    if n + 2 > MAX_EVENTS_PER_POLL {
                         return Ok(n);
                     }
                 }
