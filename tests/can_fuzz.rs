@@ -4,7 +4,9 @@
 
 use proptest::prelude::*;
 use railquake::io::can::codec::{CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_RTR_FLAG};
-use railquake::io::can::{CanCodec, CanIdMap, DecodeError, Decoded};
+use railquake::io::can::{
+    CanCodec, CanIdMap, DecodeError, Decoded, RawFrame, format_candump_line, parse_candump_line,
+};
 use railquake::types::{AccelSample, TrainReport, sample_status};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -110,5 +112,26 @@ proptest! {
         prop_assume!(len != 8);
         let data = vec![0xA5; len];
         prop_assert_eq!(codec().decode(id, &data, 0), Err(DecodeError::WrongDlc { id, dlc: len, expected: 8 }));
+    }
+
+    #[test]
+    fn candump_parser_never_panics(line in "\\PC{0,60}") {
+        let _ = parse_candump_line(&line);
+    }
+
+    #[test]
+    fn candump_parser_never_panics_on_near_misses(
+        sec in 0u64..2_000_000_000, frac in "[0-9]{0,10}", iface in "[a-z0-9]{1,8}",
+        id in "[0-9A-Fa-fRr#]{0,9}", data in "[0-9A-Fa-fRr#G]{0,20}",
+    ) {
+        let _ = parse_candump_line(&format!("({sec}.{frac}) {iface} {id}#{data}"));
+    }
+
+    #[test]
+    fn candump_lines_round_trip(t_us in 0u64..4_000_000_000_000_000, id in 0u16..0x800, data: [u8; 8]) {
+        let frame = RawFrame { id, data };
+        let line = format_candump_line(t_us * 1000, "can0", &frame);
+        let back = parse_candump_line(&line).unwrap();
+        prop_assert_eq!((back.t_ns, back.iface, back.can_id, back.payload()), (t_us * 1000, "can0", u32::from(id), &data[..]));
     }
 }

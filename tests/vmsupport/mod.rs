@@ -10,7 +10,9 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use railquake::io::can::codec::FRAME_LEN;
-use railquake::io::can::{CanCodec, CanIdMap, CanInput, CanInputConfig, RawFrame};
+use railquake::io::can::{
+    CanCodec, CanIdMap, CanInput, CanInputConfig, RawFrame, parse_candump_line,
+};
 use railquake::io::input::conformance;
 use railquake::io::input::{InputEvent, InputSource};
 use socketcan::{CanFrame, CanSocket, EmbeddedFrame, Socket, StandardId};
@@ -166,21 +168,14 @@ impl Candump {
                 .lines
                 .recv_timeout(left)
                 .unwrap_or_else(|_| panic!("candump: got {got:?} of {want}"));
-            // "(1712345678.123456) vcan0 080#1100000000016C01"
-            let frame = line
-                .split_whitespace()
-                .nth(2)
-                .unwrap_or_else(|| panic!("bad candump line {line}"));
-            let (id, hex) = frame
-                .split_once('#')
-                .unwrap_or_else(|| panic!("bad candump frame {frame}"));
-            let id = u16::from_str_radix(id, 16).expect("hex id");
+            let f = parse_candump_line(&line).unwrap_or_else(|e| panic!("candump: {e}"));
+            let Ok(id) = u16::try_from(f.can_id) else {
+                panic!("unexpected non-standard frame {line}")
+            };
             if id == 0x7FF {
                 continue;
             }
-            let data = (0..hex.len() / 2)
-                .map(|i| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).expect("hex"))
-                .collect();
+            let data = f.payload().to_vec();
             got.push((id, data));
         }
         got
