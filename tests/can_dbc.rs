@@ -314,7 +314,9 @@ fn alarm_and_heartbeat_frames_read_alike_through_dbc_and_codec() {
 fn the_dbc_documents_states_modes_and_the_heartbeat_period() {
     let dbc = dbc();
     let text = format!("{:?}", dbc.value_descriptions);
-    for label in ["Raised", "Cleared", "Normal", "Degraded", "Failed"] {
+    for label in [
+        "Raised", "Cleared", "Normal", "Degraded", "Failed", "Stopping",
+    ] {
         assert!(text.contains(label), "VAL_ {label} missing");
     }
     let cycle = dbc.message_attribute(MessageId::Standard(0x081), "GenMsgCycleTime");

@@ -216,7 +216,9 @@ fn alarm_and_heartbeat_frames_reach_candump() {
     for _ in 0..3 {
         out.send_heartbeat(&status(2, 1)).expect("send heartbeat");
     }
-    let frames = dump.frames(4);
+    out.send_final_heartbeat(&status(2, 1))
+        .expect("send final heartbeat");
+    let frames = dump.frames(5);
     assert_eq!(
         frames[0],
         (0x080, vec![17, 0, 0, 0, 0, 1, 0x6C, 0x01]),
@@ -230,7 +232,7 @@ fn alarm_and_heartbeat_frames_reach_candump() {
         assert_eq!(
             h,
             HeartbeatFrame {
-                mode: 1,
+                mode: if i == 3 { 3 } else { 1 },
                 healthy_sensors: 2,
                 active_alarms: 1,
                 counter: i as u8,

@@ -11,6 +11,8 @@ use crate::types::{
     AccelSample, AlarmState, BrakeAlarm, Mode, Status, TimeNs, TrainReport, sample_status,
 };
 
+/// Heartbeat `Mode` of the last heartbeat before an orderly shutdown (0..=2 are [`Mode`]'s values).
+pub const HEARTBEAT_MODE_STOPPING: u8 = 3;
 /// Payload length of every railquake frame (classic CAN, DLC 8).
 pub const FRAME_LEN: usize = 8;
 /// Largest 11-bit (standard) CAN identifier.
@@ -164,7 +166,7 @@ pub mod layout {
     /// All signals of the brake alarm frame.
     pub const ALARM: &[Signal] = &[ALARM_TRAIN_ID, ALARM_LEVEL, ALARM_STATE, ALARM_PGA];
 
-    /// Operating mode: 0 normal, 1 degraded, 2 failed.
+    /// Operating mode: 0 normal, 1 degraded, 2 failed, 3 stopping (last heartbeat of a clean stop).
     pub const HB_MODE: Signal = sig("Mode", 0, 8, false, 1.0, "");
     /// Healthy sensors (saturates at 255).
     pub const HB_HEALTHY: Signal = sig("HealthySensors", 8, 8, false, 1.0, "");
@@ -393,7 +395,7 @@ pub struct AlarmFrame {
 /// The content of a heartbeat frame, for receivers and tests.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct HeartbeatFrame {
-    /// 0 normal, 1 degraded, 2 failed.
+    /// 0 normal, 1 degraded, 2 failed, 3 stopping.
     pub mode: u8,
     /// Healthy sensors.
     pub healthy_sensors: u8,
@@ -712,6 +714,16 @@ impl CanCodec {
             Mode::Degraded => 1,
             Mode::Failed => 2,
         };
+        self.heartbeat_frame(status, mode, counter)
+    }
+
+    /// Encodes the last heartbeat before an orderly shutdown: as [`Self::encode_heartbeat`] with
+    /// mode [`HEARTBEAT_MODE_STOPPING`], so that the receiver can tell a stop from a crash.
+    pub fn encode_final_heartbeat(&self, status: &Status, counter: u8) -> RawFrame {
+        self.heartbeat_frame(status, i64::from(HEARTBEAT_MODE_STOPPING), counter)
+    }
+
+    fn heartbeat_frame(&self, status: &Status, mode: i64, counter: u8) -> RawFrame {
         let mut word = 0u64;
         layout::HB_MODE.put(&mut word, mode);
         layout::HB_HEALTHY.put(&mut word, i64::from(status.healthy_sensors));
@@ -898,6 +910,8 @@ mod tests {
                 data: [1, 2, 255, 9, 0x88, 0x77, 0x66, 0x55]
             }
         );
+        let last = codec().encode_final_heartbeat(&st, 10);
+        assert_eq!(last.data, [3, 2, 255, 10, 0x88, 0x77, 0x66, 0x55]);
         assert_eq!(
             HeartbeatFrame::decode(h.id, &h.data).unwrap(),
             HeartbeatFrame {

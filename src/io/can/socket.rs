@@ -356,6 +356,15 @@ impl CanOutput {
         self.send(frame)
     }
 
+    /// Writes the last heartbeat before an orderly shutdown (mode 3, stopping).
+    pub fn send_final_heartbeat(&mut self, status: &Status) -> Result<(), CanIoError> {
+        let frame = self
+            .codec
+            .encode_final_heartbeat(status, self.heartbeat_counter);
+        self.heartbeat_counter = self.heartbeat_counter.wrapping_add(1);
+        self.send(frame)
+    }
+
     /// Writes any railquake frame (used by `replay` for acceleration and train frames). After an error
     /// the socket is dropped and reopened by the next call, so a link that came back is used again.
     pub fn send(&mut self, frame: RawFrame) -> Result<(), CanIoError> {
