@@ -617,13 +617,14 @@ fn poll_allocates_nothing() {
     );
 }
 
-/// The host's target dir is visible in the guest: the `railquake` binary runs there (the daemon's
+/// The host's target dir is visible in the guest: `railquake --help` runs there (the daemon's
 /// end-to-end tests build on this).
 #[test]
 #[ignore = "needs vcan: run by tests/vm/run-can-tests inside the VM"]
 fn railquake_binary_runs_in_the_guest() {
     require_vm();
     let st = Command::new(env!("CARGO_BIN_EXE_railquake"))
+        .arg("--help")
         .status()
         .expect("run railquake");
     assert!(st.success(), "railquake exited with {st}");
