@@ -14,7 +14,7 @@ static COUNTING: alloc_count::Counting = alloc_count::Counting;
 
 use std::process::Command;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use railquake::io::can::{
@@ -334,19 +334,27 @@ fn input_opened_on_a_down_link_waits_for_it() {
 /// Send times by seq, written by the sender thread, read for latency.
 type SentAt = Arc<Vec<AtomicU64>>;
 
+/// Most frames the paced sender lets be in flight (sent, not yet read): well below what a 1 MiB
+/// receive buffer holds, so a reader starved by a loaded CI host slows the sender instead of
+/// overflowing. With a reader that keeps up it never engages.
+const MAX_IN_FLIGHT: usize = 500;
+
 /// Starts a writer thread that sends `total` samples of sensor 9 in bursts of `burst` with `pause`
-/// between bursts, recording each frame's send time.
+/// between bursts, recording each frame's send time. `received` is the reader's count, for
+/// [`MAX_IN_FLIGHT`].
 fn spawn_paced_sender(
     iface: &'static str,
     total: u32,
     burst: u32,
     pause: Duration,
+    received: Arc<AtomicUsize>,
 ) -> (std::thread::JoinHandle<()>, SentAt) {
     let sent_at: SentAt = Arc::new((0..total).map(|_| AtomicU64::new(0)).collect());
     let times = Arc::clone(&sent_at);
     let sender = std::thread::spawn(move || {
         let tx = writer(iface);
         let c = codec();
+        let start = Instant::now();
         for seq in 0..total {
             let sample = AccelSample {
                 sensor_id: 9,
@@ -358,6 +366,11 @@ fn spawn_paced_sender(
             write(&tx, f);
             if (seq + 1) % burst == 0 {
                 std::thread::sleep(pause);
+                while seq as usize + 1 > received.load(Ordering::Acquire) + MAX_IN_FLIGHT
+                    && start.elapsed() < Duration::from_secs(120)
+                {
+                    std::thread::sleep(Duration::from_millis(1));
+                }
             }
         }
     });
@@ -373,7 +386,8 @@ fn paced_run(
     pause: Duration,
 ) -> (Vec<(InputEvent, u64)>, SentAt) {
     let mut src = input(iface);
-    let (sender, sent_at) = spawn_paced_sender(iface, total, burst, pause);
+    let received = Arc::new(AtomicUsize::new(0));
+    let (sender, sent_at) = spawn_paced_sender(iface, total, burst, pause, Arc::clone(&received));
     let mut got = Vec::with_capacity(total as usize);
     let start = Instant::now();
     while got.len() < total as usize && start.elapsed() < Duration::from_secs(120) {
@@ -381,6 +395,7 @@ fn paced_run(
             got.push((e, wall_clock_ns()))
         })
         .expect("poll");
+        received.store(got.len(), Ordering::Release);
     }
     sender.join().expect("sender thread");
     got.extend(
@@ -533,7 +548,14 @@ fn tokio_reader_latency_for_comparison() {
         .expect("runtime");
     let (hist, sender) = rt.block_on(async {
         let sock = socketcan::tokio::CanSocket::open(vcan.name).expect("open tokio socket");
-        let (sender, sent_at) = spawn_paced_sender(vcan.name, total, 1, Duration::from_millis(1));
+        let received = Arc::new(AtomicUsize::new(0));
+        let (sender, sent_at) = spawn_paced_sender(
+            vcan.name,
+            total,
+            1,
+            Duration::from_millis(1),
+            Arc::clone(&received),
+        );
         let mut hist = histogram();
         let c = codec();
         for i in 0..total {
@@ -551,6 +573,7 @@ fn tokio_reader_latency_for_comparison() {
             assert_eq!(s.seq, i & 0xFF);
             hist.record(read_ns.saturating_sub(sent).max(1))
                 .expect("record");
+            received.store(i as usize + 1, Ordering::Release);
         }
         (hist, sender)
     });
