@@ -11,4 +11,5 @@ pub mod eat;
 pub mod io;
 pub mod record;
 pub mod service;
+pub mod sim;
 pub mod types;

@@ -3,5 +3,7 @@
 //!
 //! **Architecture invariant:** only this module knows iceoryx2 and CAN.
 
+pub mod can;
 pub mod ice;
+pub mod input;
 pub mod payload;
