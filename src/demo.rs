@@ -157,7 +157,11 @@ pub fn run(
     let sensor_ids: Vec<u32> = cfg.sensors.iter().map(|s| s.id).collect();
     let threshold = cfg.eat.lookup(f64::from(opts.speed_kmh)).eat_gal;
     let eat_source = cfg.eat.provenance().source.as_str();
-    let mut daemon = Daemon::start(cfg, StartOptions::default())?;
+    let opts_daemon = StartOptions {
+        record: true,
+        ..StartOptions::default()
+    };
+    let mut daemon = Daemon::start(cfg, opts_daemon)?;
     let client = Client::connect("railquake-demo-client", &prefix)?;
     let clock = Clock::new();
     let t_start = clock.now_ns();

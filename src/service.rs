@@ -18,6 +18,7 @@ use crate::alarm::{Action, AlarmCause, Engine, HealthKind};
 use crate::config::Config;
 use crate::io::ice::{self, DaemonPorts, IceError, Input, Qos, ServiceNames};
 use crate::io::payload;
+use crate::record::{RecordMsg, Recorder, RecorderHandle, RecorderSettings, RecorderThread};
 use crate::types::{AlarmState, Mode, TimeNs};
 
 /// A failure of the daemon.
@@ -157,6 +158,8 @@ pub struct StartOptions {
     pub first_episode_id: Option<u64>,
     /// Record hot-path latencies into logs of this capacity (benchmarks).
     pub latency_capacity: Option<usize>,
+    /// Record episodes to MCAP in `cfg.record.dir` (the daemon and the demo do; tests opt in).
+    pub record: bool,
 }
 
 /// Shared between the hot thread and the shell.
@@ -287,11 +290,13 @@ fn hot_thread(
     };
     let start_ns = clock.now_ns();
     let first_episode_id = opts.first_episode_id.unwrap_or(start_ns / 1_000_000);
+    let recorder = RecorderGuard::start(cfg, opts.record, start_ns);
     let mut hot = Hot {
         engine: Engine::new(cfg, start_ns, first_episode_id),
         clock,
         ports: &ports,
         side,
+        recorder: recorder.handle(),
         shared,
         heartbeat_ns: (cfg.heartbeat_interval_ms * 1e6) as u64,
         next_heartbeat_ns: 0,
@@ -392,12 +397,64 @@ pub fn send_reset(prefix: &str) -> Result<(), IceError> {
     out.send(1)
 }
 
+/// The episode recorder of a running daemon: recovers leftovers and starts the recorder thread;
+/// on drop (every way out of the hot thread) asks it to finish its files and waits for it.
+struct RecorderGuard(Option<(RecorderHandle, RecorderThread)>);
+
+impl RecorderGuard {
+    fn start(cfg: &Config, enabled: bool, engine_start_ns: TimeNs) -> RecorderGuard {
+        if !enabled {
+            return RecorderGuard(None);
+        }
+        match crate::record::recover_dir(&cfg.record.dir) {
+            Ok(r) => {
+                for f in &r.files {
+                    tracing::warn!(from = %f.from.display(), to = ?f.to, messages = f.messages, "recovered an episode file left by a previous run");
+                }
+            }
+            Err(e) => {
+                tracing::error!(error = %e, "episode recovery failed; leftover .part files stay")
+            }
+        }
+        let settings =
+            RecorderSettings::from_config(cfg, env!("CARGO_PKG_VERSION"), engine_start_ns);
+        match Recorder::spawn(settings) {
+            Ok(r) => RecorderGuard(Some(r)),
+            Err(e) => {
+                // Recording is not worth failing the alarm path for.
+                tracing::error!(error = %e, "episode recorder not started: episodes will not be recorded");
+                RecorderGuard(None)
+            }
+        }
+    }
+
+    fn handle(&self) -> Option<RecorderHandle> {
+        self.0.as_ref().map(|(h, _)| h.clone())
+    }
+}
+
+impl Drop for RecorderGuard {
+    fn drop(&mut self) {
+        if let Some((h, t)) = self.0.take() {
+            h.shutdown();
+            match t.join() {
+                Ok(s) => {
+                    tracing::info!(files = s.files.len(), stats = ?s.stats, "episode recorder stopped")
+                }
+                Err(e) => tracing::error!(error = %e, "episode recorder failed"),
+            }
+        }
+    }
+}
+
 /// The hot thread's state.
 struct Hot<'a> {
     engine: Engine,
     clock: Clock,
     ports: &'a DaemonPorts,
     side: &'a SyncSender<SideEvent>,
+    /// The episode recorder's queue (never blocks), if recording.
+    recorder: Option<RecorderHandle>,
     shared: &'a Shared,
     heartbeat_ns: u64,
     next_heartbeat_ns: u64,
@@ -413,15 +470,23 @@ impl Hot<'_> {
         while let Some(r) = self.ports.train.receive()? {
             let rx = self.clock.now_ns();
             self.summary.train_reports += 1;
-            self.engine.handle_train(rx, &r.into());
-            self.flush_actions(None);
+            let report = r.into();
+            self.engine.handle_train(rx, &report);
+            self.record(RecordMsg::Train { rx_ns: rx, report });
+            self.flush_actions(None, rx);
         }
         while let Some(s) = self.ports.accel.receive()? {
             let rx_mono = self.clock.mono_ns();
             let rx = self.clock.now_ns();
             self.summary.samples += 1;
-            self.engine.handle_sample(rx, &s.into());
-            let published = self.flush_actions(Some(rx_mono));
+            let sample = s.into();
+            let outcome = self.engine.handle_sample(rx, &sample);
+            let published = self.flush_actions(Some(rx_mono), rx);
+            self.record(RecordMsg::Sample {
+                rx_ns: rx,
+                sample,
+                outcome,
+            });
             if let Some(lat) = &mut self.summary.latency {
                 let done = self.clock.mono_ns() - rx_mono;
                 lat.sample_ns.push(done);
@@ -439,9 +504,10 @@ impl Hot<'_> {
         if resets > 0 {
             tracing::info!(resets, "operator reset received");
             self.engine.handle_reset(now);
+            self.record(RecordMsg::Reset { rx_ns: now });
         }
         self.engine.handle_tick(now);
-        self.flush_actions(None);
+        self.flush_actions(None, now);
         self.heartbeat(false);
         self.shared
             .alive_mono_ns
@@ -451,7 +517,7 @@ impl Hot<'_> {
 
     /// Publishes alarms at once, then hands every action to the side thread. Returns whether an
     /// alarm was published.
-    fn flush_actions(&mut self, _rx_mono: Option<u64>) -> bool {
+    fn flush_actions(&mut self, _rx_mono: Option<u64>, rx_ns: TimeNs) -> bool {
         let mut published = false;
         while let Some(mut action) = self.engine.poll_action() {
             if let Action::Alarm { alarm, cause } = &mut action {
@@ -471,8 +537,16 @@ impl Hot<'_> {
                 }
             }
             self.to_side(SideEvent::Action(action));
+            self.record(RecordMsg::Action { rx_ns, action });
         }
         published
+    }
+
+    /// Hands a message to the episode recorder (never blocks; a full queue is a counted gap).
+    fn record(&self, msg: RecordMsg) {
+        if let Some(r) = &self.recorder {
+            r.send(msg);
+        }
     }
 
     fn to_side(&self, ev: SideEvent) {
@@ -496,6 +570,7 @@ impl Hot<'_> {
             self.summary.heartbeats += 1;
         }
         self.to_side(SideEvent::Status(status));
+        self.record(RecordMsg::Status(status));
     }
 
     fn final_heartbeat(&mut self) {
@@ -635,7 +710,11 @@ pub fn run(cfg: Config) -> Result<HotSummary, ServiceError> {
         .enable_all()
         .build()
         .map_err(ServiceError::Runtime)?;
-    let mut daemon = Daemon::start(cfg, StartOptions::default())?;
+    let opts = StartOptions {
+        record: true,
+        ..StartOptions::default()
+    };
+    let mut daemon = Daemon::start(cfg, opts)?;
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
     let watchdog = sd_notify::watchdog_enabled();
     rt.block_on(async {
