@@ -9,7 +9,7 @@ use plotters::prelude::*;
 use super::RecordError;
 use super::reader::{Decoded, EpisodeData};
 use super::schema;
-use crate::config::Config;
+use crate::config::{Config, LevelThreshold};
 
 /// Most points drawn per line (peaks are kept when thinning).
 const MAX_POINTS: usize = 3000;
@@ -103,15 +103,26 @@ pub fn draw(ep: &EpisodeData, png: &Path) -> Result<(), RecordError> {
         x1 = x0 + 1.0;
     }
     // The section threshold: EAT at the line maximum speed, from the recorded config.
-    let section = ep
+    let recorded_cfg = ep
         .meta(schema::META_CONFIG, "text")
-        .and_then(|text| Config::from_toml(text, "recorded config").ok())
+        .and_then(|text| Config::from_toml(text, "recorded config").ok());
+    let section = recorded_cfg.as_ref().map(|c| {
+        (
+            c.line_max_speed_kmh,
+            c.eat.lookup(c.line_max_speed_kmh).eat_gal,
+        )
+    });
+    // Extra alarm levels (1, 2, ...): a fraction of EAT(V) or a fixed value.
+    let levels: Vec<(String, LevelThreshold)> = recorded_cfg
+        .as_ref()
         .map(|c| {
-            (
-                c.line_max_speed_kmh,
-                c.eat.lookup(c.line_max_speed_kmh).eat_gal,
-            )
-        });
+            c.alarm
+                .levels
+                .iter()
+                .map(|l| (l.name.clone(), l.threshold))
+                .collect()
+        })
+        .unwrap_or_default();
     let mut y_max: f64 = 1.0;
     for v in accel.values() {
         y_max = y_max.max(v.iter().map(|p| p.1).fold(0.0, f64::max));
@@ -199,6 +210,36 @@ pub fn draw(ep: &EpisodeData, png: &Path) -> Result<(), RecordError> {
                     .map_err(|e| plot_err(png, e))?;
                 if first {
                     s.label(format!("train {train} brake threshold EAT(V) (Gal)"))
+                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+                    first = false;
+                }
+            }
+        }
+        for (n, (name, rule)) in levels.iter().enumerate() {
+            let color = BLACK.mix(0.45);
+            let label = format!(
+                "level {} {name}: {}",
+                n + 1,
+                match rule {
+                    LevelThreshold::FractionOfEat(x) => format!("{x} x EAT(V)"),
+                    LevelThreshold::Gal(g) => format!("{g} Gal"),
+                }
+            );
+            let mut first = true;
+            let segs: Vec<Vec<(f64, f64)>> = match *rule {
+                LevelThreshold::Gal(g) => vec![vec![(x0, g), (x1, g)]],
+                LevelThreshold::FractionOfEat(x) => thresholds
+                    .values()
+                    .flat_map(|changes| steps(changes, x1))
+                    .map(|seg| seg.into_iter().map(|(t, v)| (t, v * x)).collect())
+                    .collect(),
+            };
+            for seg in segs {
+                let s = chart
+                    .draw_series(DashedLineSeries::new(seg, 4, 4, color.stroke_width(1)))
+                    .map_err(|e| plot_err(png, e))?;
+                if first {
+                    s.label(label.clone())
                         .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
                     first = false;
                 }
