@@ -12,7 +12,9 @@ use std::path::{Path, PathBuf};
 use railquake::record::reader::{Decoded, read_episode};
 use railquake::record::{RecordMsg, Recorder, RecorderSettings, cli, replay};
 use railquake::types::AlarmState;
-use record_support::{Outcome, Quake, T0, episodes, expected_counts, run, test_config};
+use record_support::{
+    Outcome, Quake, RunOpts, T0, episodes, expected_counts, run, run_opts, test_config,
+};
 
 const QUAKE: Quake = Quake {
     start_s: 6.0,
@@ -389,4 +391,84 @@ fn offline_replay_after_a_long_run_raises_the_same_alarms() {
         // exp(−2π·0.1 Hz·2 s) = 0.28 of a sub-Gal filter state: well under 0.5 Gal.
         assert!((a.pga_gal - b.pga_gal).abs() < 0.5, "{a:?} {b:?}");
     }
+}
+
+#[test]
+fn offline_replay_reproduces_time_driven_decisions_exactly() {
+    // Inside one episode: train 7 stops reporting (stale after 3 s: the line maximum applies and
+    // its threshold drops from EAT(200) = 60 to EAT(350) = 36 Gal), sensor 3 falls silent (stale,
+    // mode degraded, then it recovers), a second quake raises at the stale threshold, and the
+    // alarms release on quiet. Live, those changes happen at tick times; the replay ticks at the
+    // recorded times of the time-driven actions, so every decision is bit-identical.
+    let dir = tempdir();
+    let cfg = test_config();
+    let mut settings = RecorderSettings::from_config(&cfg, "test", T0);
+    settings.dir = dir.path().to_owned();
+    settings.pre_s = 30.0; // The file covers the run from its start.
+    let (handle, thread) = Recorder::spawn(settings).unwrap();
+    let opts = RunOpts {
+        speed_kmh: Some(200.0),
+        train_reports_until_s: 2.0,
+        silent: Some((3, 3.0, 5.0)),
+    };
+    let quakes = [
+        Quake {
+            start_s: 1.0,
+            dur_s: 8.0,
+            amp_gal: 20.0,
+        },
+        Quake {
+            start_s: 6.5,
+            dur_s: 1.0,
+            amp_gal: 50.0,
+        },
+    ];
+    let out = run_opts(&cfg, T0, 14.0, &opts, &quakes, &mut |m| handle.send(m));
+    handle.send(RecordMsg::Shutdown);
+    let files = thread.join().unwrap().files;
+    assert_eq!(files.len(), 1);
+    let r = replay::replay_file(&files[0]).unwrap();
+    assert!(r.covers_engine_start);
+    let kinds: Vec<String> = r
+        .decisions
+        .iter()
+        .map(|a| {
+            serde_json::to_value(a).unwrap()["action"]
+                .as_str()
+                .unwrap()
+                .to_owned()
+        })
+        .collect();
+    for k in [
+        "threshold",
+        "sensor_health",
+        "mode",
+        "alarm",
+        "episode_opened",
+    ] {
+        assert!(kinds.iter().any(|x| x == k), "no {k} decision in {kinds:?}");
+    }
+    assert!(r.ticks > 1, "time-driven actions were recorded");
+    assert!(r.all_identical, "{:?}", r.mismatches);
+    // And every recorded action, not only alarms, is what the replay decided.
+    let live: Vec<_> = out
+        .sent
+        .iter()
+        .filter_map(|m| match m {
+            RecordMsg::Action { action, .. } => Some(*action),
+            _ => None,
+        })
+        .map(|mut a| {
+            if let railquake::alarm::Action::Alarm { alarm, .. } = &mut a {
+                alarm.t_ns = 0; // The publish time is the daemon's, not a decision.
+            }
+            serde_json::to_value(a).unwrap()
+        })
+        .collect();
+    let replayed: Vec<_> = r
+        .decisions
+        .iter()
+        .map(|a| serde_json::to_value(a).unwrap())
+        .collect();
+    assert_eq!(live, replayed);
 }

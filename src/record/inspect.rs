@@ -87,6 +87,9 @@ pub struct EpisodeSummary {
     pub end_t_ns: u64,
     /// Episode trigger time, ns (metadata).
     pub trigger_t_ns: Option<u64>,
+    /// Start of the pre-trigger buffer, ns (metadata); earlier messages are the state snapshot
+    /// (last report and threshold of each train in the zone).
+    pub pre_from_ns: Option<u64>,
     /// Sensors.
     pub sensors: Vec<SensorSummary>,
     /// Trains.
@@ -211,6 +214,7 @@ pub fn summarize(ep: &EpisodeData) -> Result<EpisodeSummary, RecordError> {
         start_t_ns: start,
         end_t_ns: end,
         trigger_t_ns: meta("trigger_t_ns").and_then(|s| s.parse().ok()),
+        pre_from_ns: meta("pre_from_ns").and_then(|s| s.parse().ok()),
         sensors: sensors.into_values().collect(),
         trains: trains.into_values().collect(),
         alarms,
@@ -257,6 +261,13 @@ pub fn render_text(s: &EpisodeSummary) -> String {
     );
     if let Some(t) = s.trigger_t_ns {
         let _ = writeln!(o, "  trigger   {}", utc(t));
+    }
+    if let Some(t) = s.pre_from_ns {
+        let _ = writeln!(
+            o,
+            "  buffer    from {} (earlier: state of the trains in the zone)",
+            utc(t)
+        );
     }
     let _ = writeln!(
         o,

@@ -239,7 +239,11 @@ impl RecorderSettings {
             dir: cfg.record.dir.clone(),
             pre_s: cfg.record.pre_s,
             queue_capacity: 65_536,
-            ring_max_msgs: 1 << 22,
+            // Twice what pre_s of samples and train reports takes, plus room for actions.
+            ring_max_msgs: {
+                let rate_hz: f64 = cfg.sensors.iter().map(|s| s.rate_hz).sum::<f64>() + 100.0;
+                ((rate_hz * cfg.record.pre_s * 2.0) as usize).clamp(1 << 12, 1 << 24) + 4096
+            },
             flush_interval: Duration::from_secs(1),
             fsync_on_flush: true,
             retry_interval: Duration::from_secs(1),

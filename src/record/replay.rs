@@ -105,6 +105,8 @@ pub struct ReplayReport {
     pub all_identical: bool,
     /// Raises that differ only in PGA, and by how much at most, Gal.
     pub max_pga_difference_gal: f64,
+    /// `/gap` records in the file: inputs the recorder dropped, so the replay cannot be exact.
+    pub gaps: u64,
     /// Human-readable differences.
     pub mismatches: Vec<String>,
 }
@@ -163,6 +165,7 @@ pub fn replay_file(path: &Path) -> Result<ReplayReport, RecordError> {
     let mut inputs: Vec<(TimeNs, u8, usize, Input)> = Vec::new();
     let mut recorded = Vec::new();
     let mut first_sample_ns = None::<TimeNs>;
+    let mut gaps = 0u64;
     for (i, (m, d)) in ep.decoded()?.into_iter().enumerate() {
         let t = m.log_time;
         match d {
@@ -181,6 +184,7 @@ pub fn replay_file(path: &Path) -> Result<ReplayReport, RecordError> {
                     recorded.push(AlarmDecision::from_msg(&a));
                 }
             }
+            Decoded::Gap(_) => gaps += 1,
             Decoded::Threshold(th) if th.reason == "stale" => {
                 inputs.push((th.t_ns, 0, i, Input::Tick));
             }
@@ -320,6 +324,7 @@ pub fn replay_file(path: &Path) -> Result<ReplayReport, RecordError> {
         raises_identical,
         all_identical,
         max_pga_difference_gal: max_pga_diff,
+        gaps,
         mismatches,
     })
 }
@@ -341,6 +346,13 @@ fn write_text(r: &ReplayReport, out: &mut dyn Write) -> std::io::Result<()> {
         "  fed {} samples, {} train reports, {} resets, {} ticks",
         r.samples, r.train_reports, r.resets, r.ticks
     )?;
+    if r.gaps > 0 {
+        writeln!(
+            out,
+            "  WARNING: the file has {} gaps (inputs the recorder dropped): the replay cannot be exact",
+            r.gaps
+        )?;
+    }
     let mut other = 0usize;
     for a in &r.decisions {
         let line = match a {

@@ -594,6 +594,8 @@ impl Rec {
         self.shared
             .open_episode
             .store(episode_id + 1, Ordering::Relaxed);
+        // Make room before writing (a full disk may be full of old episodes).
+        self.retention();
         self.episode = Some(Episode {
             id: episode_id,
             t_ns,
@@ -630,6 +632,8 @@ impl Rec {
         let mut file = match opened {
             Ok(f) => f,
             Err(e) => {
+                // No file was left behind: the next attempt reuses the name.
+                ep.files_started -= 1;
                 self.fail_file("open", &e);
                 return;
             }
@@ -802,13 +806,24 @@ impl Rec {
     }
 }
 
-/// Creates the `.part` file, the writer, the schemas and the metadata, and flushes them out.
+/// Creates the `.part` file, the writer, the schemas and the metadata, and flushes them out. On
+/// error nothing is left behind (a half-created `.part` is removed).
 fn open_file(
     s: &RecorderSettings,
     base: &str,
     ep: &Episode,
     index: u32,
 ) -> Result<EpisodeFile, String> {
+    let (file, part, final_path) = create_part(s, base)?;
+    init_file(s, ep, index, file, &part, final_path).inspect_err(|_| {
+        if let Err(e) = std::fs::remove_file(&part) {
+            tracing::warn!(file = %part.display(), error = %e, "cannot remove a half-created episode file");
+        }
+    })
+}
+
+/// Creates `<base>.mcap.part` (or `<base>-2...` if that name is taken).
+fn create_part(s: &RecorderSettings, base: &str) -> Result<(File, PathBuf, PathBuf), String> {
     std::fs::create_dir_all(&s.dir).map_err(|e| format!("create {}: {e}", s.dir.display()))?;
     let mut name = base.to_owned();
     let mut n = 1;
@@ -836,6 +851,18 @@ fn open_file(
         name = format!("{base}-{n}");
     };
     let final_path = s.dir.join(format!("{name}.mcap"));
+    Ok((file, part, final_path))
+}
+
+/// Writes the header, schemas and metadata into a new `.part` and flushes them.
+fn init_file(
+    s: &RecorderSettings,
+    ep: &Episode,
+    index: u32,
+    file: File,
+    part: &Path,
+    final_path: PathBuf,
+) -> Result<EpisodeFile, String> {
     let sync = file
         .try_clone()
         .map_err(|e| format!("dup {}: {e}", part.display()))?;
@@ -910,7 +937,7 @@ fn open_file(
     }
     writer.flush().map_err(mcap_err)?;
     Ok(EpisodeFile {
-        part,
+        part: part.to_owned(),
         final_path,
         writer,
         sync,

@@ -77,6 +77,44 @@ pub fn run(
     quakes: &[Quake],
     sink: &mut dyn FnMut(RecordMsg),
 ) -> Outcome {
+    let opts = RunOpts {
+        speed_kmh,
+        ..RunOpts::default()
+    };
+    run_opts(cfg, start_ns, total_s, &opts, quakes, sink)
+}
+
+/// Variations of [`run`].
+#[derive(Debug, Clone, Copy)]
+pub struct RunOpts {
+    /// Train 7's speed, if it is in the zone.
+    pub speed_kmh: Option<f32>,
+    /// Train 7 stops reporting at this time, s (it goes stale 3 s later).
+    pub train_reports_until_s: f64,
+    /// This sensor sends nothing from .1 to .2 s (it goes stale, then recovers).
+    pub silent: Option<(u32, f64, f64)>,
+}
+
+impl Default for RunOpts {
+    fn default() -> Self {
+        RunOpts {
+            speed_kmh: None,
+            train_reports_until_s: f64::INFINITY,
+            silent: None,
+        }
+    }
+}
+
+/// [`run`] with [`RunOpts`].
+pub fn run_opts(
+    cfg: &Config,
+    start_ns: u64,
+    total_s: f64,
+    opts: &RunOpts,
+    quakes: &[Quake],
+    sink: &mut dyn FnMut(RecordMsg),
+) -> Outcome {
+    let speed_kmh = opts.speed_kmh;
     let mut engine = Engine::new(cfg, start_ns, 1);
     let mut out = Outcome::default();
     let mut emit = |m: RecordMsg, out: &mut Outcome| {
@@ -91,6 +129,7 @@ pub fn run(
         let t_s = i as f64 / 100.0;
         if let Some(v) = speed_kmh
             && i % 10 == 0
+            && t_s < opts.train_reports_until_s
         {
             let report = TrainReport {
                 t_ns,
@@ -105,6 +144,12 @@ pub fn run(
             drain(&mut engine, rx, &mut out, &mut emit);
         }
         for (k, &id) in ids.iter().enumerate() {
+            if opts
+                .silent
+                .is_some_and(|(sid, from, to)| sid == id && t_s >= from && t_s < to)
+            {
+                continue;
+            }
             let mut y = 0.5 * noise(i, u64::from(id) * 3 + 1);
             for q in quakes {
                 if t_s >= q.start_s && t_s < q.start_s + q.dur_s {
