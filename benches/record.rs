@@ -7,6 +7,10 @@
 //! 2. Alarm-path cost (criterion): `RecorderHandle::send` alone, and one engine step (sample in,
 //!    actions drained) with and without the send — the difference is what the recorder adds to the
 //!    alarm path.
+//! 3. The real daemon in this process (iceoryx2 in and out), recorder off and on: sample received →
+//!    alarm published, measured by the hot thread (`StartOptions::latency_capacity`), 20 000 samples
+//!    at 500 µs, every 10th a 100 Gal spike that raises the brake alarm (so an episode is open and
+//!    being written the whole time with the recorder on).
 //!
 //! Run: `cargo bench --bench record` (add `-- --quick` style criterion flags after `--`).
 
@@ -14,10 +18,15 @@ use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 use criterion::Criterion;
+use hdrhistogram::Histogram;
 use railquake::alarm::{Action, Engine, SampleOutcome};
 use railquake::config::{Config, DEFAULT_CONFIG_TOML};
-use railquake::record::{RecordMsg, Recorder, RecorderSettings};
+use railquake::io::ice::Client;
+use railquake::io::payload;
+use railquake::record::{Compression, RecordMsg, Recorder, RecorderSettings};
+use railquake::service::{Clock, Daemon, StartOptions};
 use railquake::types::AccelSample;
+use railquake::types::train_flags;
 
 const SENSORS: u32 = 1000;
 const RATE_HZ: u64 = 200;
@@ -49,12 +58,17 @@ fn sample(i: u64, sensor: u32) -> RecordMsg {
 
 /// Sends `seconds` of input for 1000 sensors at 200 Hz, with or without an open episode; returns
 /// (samples, MCAP messages written, elapsed until the recorder finished, dropped, file bytes).
-fn throughput(seconds: u64, episode: bool) -> (u64, u64, Duration, u64, u64) {
+fn throughput(
+    seconds: u64,
+    episode: bool,
+    compression: (Compression, u32),
+) -> (u64, u64, Duration, u64, u64) {
     let dir = tempfile::tempdir().expect("tempdir");
     let cfg = Config::embedded_default().expect("config");
     let mut s = RecorderSettings::from_config(&cfg, "bench", T0);
     s.dir = dir.path().to_owned();
     s.pre_s = 1.0;
+    (s.compression, s.compression_level) = compression;
     let n = seconds * RATE_HZ * u64::from(SENSORS);
     // Room for everything: the producer is faster than any recorder, so this measures the
     // recorder's own rate (the elapsed time ends when it has finished the file).
@@ -96,11 +110,22 @@ fn throughput(seconds: u64, episode: bool) -> (u64, u64, Duration, u64, u64) {
 }
 
 fn report_throughput() {
-    for (episode, label) in [
-        (true, "recording an episode"),
-        (false, "ring buffer only (no episode)"),
-    ] {
-        let (samples, written, elapsed, dropped, bytes) = throughput(5, episode);
+    let cases = [
+        (
+            true,
+            (Compression::Zstd, 0),
+            "recording, zstd (default level 3)",
+        ),
+        (true, (Compression::Zstd, 1), "recording, zstd level 1"),
+        (true, (Compression::Lz4, 0), "recording, lz4"),
+        (
+            false,
+            (Compression::Zstd, 0),
+            "ring buffer only (no episode)",
+        ),
+    ];
+    for (episode, compression, label) in cases {
+        let (samples, written, elapsed, dropped, bytes) = throughput(5, episode, compression);
         let secs = elapsed.as_secs_f64();
         println!(
             "record throughput, {label}: {samples} samples (1000 sensors x 200 Hz x 5 s) in {secs:.2} s = {:.0} samples/s ({:.0} MCAP msg/s), {:.2}x real time, dropped {dropped}, file {:.1} MB",
@@ -202,8 +227,141 @@ fn bench_send(c: &mut Criterion) {
     );
 }
 
+fn daemon_config(prefix: &str, dir: &std::path::Path) -> Config {
+    let edits = [
+        (
+            "service_prefix = \"railquake\"",
+            format!("service_prefix = \"{prefix}\""),
+        ),
+        ("k = 2", "k = 1".to_owned()),
+        ("auto_reset = false", "auto_reset = true".to_owned()),
+        ("release_after_s = 30.0", "release_after_s = 0.0".to_owned()),
+        ("lowpass_hz = 25.0\n", String::new()),
+        (
+            "[[sensor]]\nid = 2\nname = \"pier P5, centre\"\nrate_hz = 100.0\n\n[[sensor]]\nid = 3\nname = \"pier P6, right\"\nrate_hz = 100.0\n",
+            String::new(),
+        ),
+        ("rate_hz = 100.0", "rate_hz = 2000.0".to_owned()),
+        (
+            "stale_after_periods = 20",
+            "stale_after_periods = 2000".to_owned(),
+        ),
+        (
+            "dir = \"episodes\"",
+            format!("dir = {:?}", dir.display().to_string()),
+        ),
+    ];
+    let mut text = DEFAULT_CONFIG_TOML.to_owned();
+    for (from, to) in &edits {
+        assert!(text.contains(from), "{from}");
+        text = text.replacen(from, to, 1);
+    }
+    Config::from_toml(&text, "bench").expect("config")
+}
+
+/// Runs the in-process daemon with the recorder on or off; returns the hot thread's
+/// received → alarm published and received → decided histograms, and the episode files.
+fn daemon_latency(record: bool) -> (Histogram<u64>, Histogram<u64>, usize) {
+    const SAMPLES: u32 = 20_000;
+    const PERIOD: Duration = Duration::from_micros(500);
+    let dir = tempfile::tempdir().expect("tempdir");
+    let prefix = format!("rqbench-rec-{}-{record}", std::process::id());
+    let cfg = daemon_config(&prefix, dir.path());
+    let opts = StartOptions {
+        latency_capacity: Some(100_000),
+        record,
+        ..Default::default()
+    };
+    let mut daemon = Daemon::start(cfg, opts).expect("daemon");
+    let client = Client::connect("rqbench-rec-client", &prefix).expect("client");
+    let clock = Clock::new();
+    let start = Instant::now();
+    for i in 0..SAMPLES {
+        if i % 200 == 0 {
+            let r = payload::TrainReport {
+                t_ns: clock.now_ns(),
+                position_m: 0.0,
+                train_id: 1,
+                speed_kmh: 350.0,
+                flags: train_flags::IN_ZONE,
+                reserved: 0,
+            };
+            client.train.send(r).expect("send");
+        }
+        let y = if i % 10 == 5 {
+            100.0
+        } else {
+            0.2 * (i % 3) as f32
+        };
+        let s = payload::AccelSample {
+            t_ns: clock.now_ns(),
+            sensor_id: 1,
+            seq: i,
+            accel_gal: [0.0, y, 980.0],
+            status: 0,
+        };
+        client.accel.send(s).expect("send");
+        let deadline = start + PERIOD * (i + 1);
+        while Instant::now() < deadline {
+            while client.alarm.receive().expect("receive").is_some() {}
+        }
+    }
+    daemon.request_shutdown();
+    let summary = daemon.join().expect("join");
+    let lat = summary.latency.expect("latency");
+    let hist = |v: &[u64]| {
+        let mut h = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("histogram");
+        for x in v {
+            h.record((*x).max(1)).expect("record");
+        }
+        h
+    };
+    let files = std::fs::read_dir(dir.path()).map_or(0, |d| d.count());
+    (
+        hist(&lat.alarm_ns.values),
+        hist(&lat.sample_ns.values),
+        files,
+    )
+}
+
+fn report_daemon_latency() {
+    let line = |name: &str, h: &Histogram<u64>| {
+        println!(
+            "{name:<52} n={:>6}  p50 {:>7.2} us  p90 {:>7.2} us  p99 {:>8.2} us  max {:>9.1} us",
+            h.len(),
+            h.value_at_quantile(0.50) as f64 / 1e3,
+            h.value_at_quantile(0.90) as f64 / 1e3,
+            h.value_at_quantile(0.99) as f64 / 1e3,
+            h.max() as f64 / 1e3
+        );
+    };
+    for record in [false, true] {
+        let (alarm, sample, files) = daemon_latency(record);
+        let tag = if record {
+            "recorder ON "
+        } else {
+            "recorder OFF"
+        };
+        line(
+            &format!("daemon, {tag}: received -> alarm published"),
+            &alarm,
+        );
+        line(
+            &format!("daemon, {tag}: received -> decided (every sample)"),
+            &sample,
+        );
+        if record {
+            println!("  episode files written: {files}");
+        }
+    }
+}
+
 fn main() {
+    if std::env::args().any(|a| a == "--list") {
+        return;
+    }
     report_throughput();
+    report_daemon_latency();
     let mut c = Criterion::default()
         .warm_up_time(Duration::from_secs(1))
         .measurement_time(Duration::from_secs(3))

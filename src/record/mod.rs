@@ -214,6 +214,10 @@ pub struct RecorderSettings {
     pub queue_capacity: usize,
     /// Upper bound of the pre-trigger ring, messages (bounds its memory: about 140 B each).
     pub ring_max_msgs: usize,
+    /// How long the thread sleeps when the queue is empty. The queue must hold this long of input
+    /// (2 ms of 1000 sensors at 200 Hz is 400 messages). The thread never parks in a blocking
+    /// receive, so `send` never has to wake it (no syscall on the alarm path).
+    pub poll_interval: Duration,
     /// Flush (end the chunk and write it out) at least this often while an episode is open.
     pub flush_interval: Duration,
     /// fsync the file at every flush (a power cut then loses at most one flush interval).
@@ -224,6 +228,8 @@ pub struct RecorderSettings {
     pub chunk_size_bytes: u64,
     /// Chunk compression.
     pub compression: Compression,
+    /// Compression level (zstd 1–19, lz4 0–16); 0 = the library default (zstd 3).
+    pub compression_level: u32,
     /// Deleting old closed episodes.
     pub retention: Retention,
     /// Metadata written into every file.
@@ -244,11 +250,13 @@ impl RecorderSettings {
                 let rate_hz: f64 = cfg.sensors.iter().map(|s| s.rate_hz).sum::<f64>() + 100.0;
                 ((rate_hz * cfg.record.pre_s * 2.0) as usize).clamp(1 << 12, 1 << 24) + 4096
             },
+            poll_interval: Duration::from_millis(2),
             flush_interval: Duration::from_secs(1),
             fsync_on_flush: true,
             retry_interval: Duration::from_secs(1),
             chunk_size_bytes: 1 << 20,
             compression: Compression::Zstd,
+            compression_level: 0,
             retention: Retention {
                 max_bytes: cfg.record.retention_bytes,
                 max_age_days: cfg.record.retention_days,

@@ -11,7 +11,7 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
-use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::sync::mpsc::{Receiver, TryRecvError};
 use std::time::{Duration, Instant, SystemTime};
 
 use mcap::records::{MessageHeader, Metadata};
@@ -418,14 +418,13 @@ pub(super) fn run(
     } else {
         rec.retention();
     }
-    let tick = rec
-        .s
-        .flush_interval
-        .min(rec.s.retry_interval)
-        .max(Duration::from_millis(1));
+    // The thread polls the queue and sleeps when it is empty instead of blocking in `recv`: a
+    // parked receiver would make every `send` on the alarm path a futex wake-up (a syscall, about
+    // 10 µs here); with a receiver that never parks, `try_send` is a few atomic operations.
+    let poll = rec.s.poll_interval.max(Duration::from_micros(100));
     let mut since_check = 0u32;
     loop {
-        match rx.recv_timeout(tick) {
+        match rx.try_recv() {
             Ok(RecordMsg::Shutdown) => break,
             Ok(msg) => {
                 rec.handle(msg);
@@ -435,8 +434,14 @@ pub(super) fn run(
                     continue;
                 }
             }
-            Err(RecvTimeoutError::Timeout) => {}
-            Err(RecvTimeoutError::Disconnected) => break,
+            Err(TryRecvError::Empty) => {
+                rec.check_gap();
+                rec.periodic(Instant::now());
+                since_check = 0;
+                std::thread::sleep(poll);
+                continue;
+            }
+            Err(TryRecvError::Disconnected) => break,
         }
         since_check = 0;
         rec.check_gap();
@@ -876,6 +881,7 @@ fn init_file(
         .compression(compression)
         .chunk_size(Some(s.chunk_size_bytes))
         .compression_threads(0)
+        .compression_level(s.compression_level)
         .profile("")
         .library(format!("railquake {}", s.metadata.software_version))
         .create(BufWriter::with_capacity(1 << 16, file))
