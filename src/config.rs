@@ -81,6 +81,38 @@ pub mod raw {
         pub record: Record,
         pub iceoryx2: Iceoryx2,
         pub status: StatusCfg,
+        #[serde(default = "default_inputs")]
+        pub input: Vec<Input>,
+        pub can_output: Option<CanOutput>,
+    }
+
+    fn default_inputs() -> Vec<Input> {
+        vec![Input {
+            kind: "iceoryx2".to_owned(),
+            iface: None,
+            rcvbuf_bytes: None,
+            reconnect_min_ms: None,
+            reconnect_max_ms: None,
+            ids: None,
+        }]
+    }
+
+    #[derive(Debug, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    pub struct Input {
+        pub kind: String,
+        pub iface: Option<String>,
+        pub rcvbuf_bytes: Option<u32>,
+        pub reconnect_min_ms: Option<u32>,
+        pub reconnect_max_ms: Option<u32>,
+        pub ids: Option<crate::io::can::CanIdMap>,
+    }
+
+    #[derive(Debug, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    pub struct CanOutput {
+        pub iface: String,
+        pub ids: Option<crate::io::can::CanIdMap>,
     }
 
     #[derive(Debug, Deserialize)]
@@ -324,6 +356,30 @@ pub struct Iceoryx2Config {
     pub max_publishers: usize,
 }
 
+/// One input adapter.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum InputConfig {
+    /// `<prefix>/accel` and `<prefix>/train` over iceoryx2.
+    Iceoryx2,
+    /// Accelerations and/or train reports from a SocketCAN interface.
+    Can {
+        /// Interface and socket settings.
+        can: crate::io::can::CanInputConfig,
+        /// Frame IDs.
+        ids: crate::io::can::CanIdMap,
+    },
+}
+
+/// Where brake alarms (0x080) and the heartbeat (0x081) go on CAN.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CanOutputConfig {
+    /// Interface.
+    pub iface: String,
+    /// Frame IDs.
+    pub ids: crate::io::can::CanIdMap,
+}
+
 /// The validated configuration.
 #[derive(Debug, Clone, Serialize)]
 pub struct Config {
@@ -356,6 +412,10 @@ pub struct Config {
     pub iceoryx2: Iceoryx2Config,
     /// Heartbeat period, ms.
     pub heartbeat_interval_ms: f64,
+    /// Input adapters, in file order (their index identifies them in health reports).
+    pub inputs: Vec<InputConfig>,
+    /// CAN output, if configured.
+    pub can_output: Option<CanOutputConfig>,
 }
 
 impl Config {
@@ -401,6 +461,8 @@ impl Config {
             "record": self.record,
             "iceoryx2": self.iceoryx2,
             "heartbeat_interval_ms": self.heartbeat_interval_ms,
+            "inputs": self.inputs,
+            "can_output": self.can_output,
         })
     }
 }
@@ -464,6 +526,21 @@ impl fmt::Display for Config {
             self.record.post_s
         )?;
         writeln!(f, "iceoryx2      prefix {:?}", self.iceoryx2.service_prefix)?;
+        for (i, input) in self.inputs.iter().enumerate() {
+            match input {
+                InputConfig::Iceoryx2 => writeln!(f, "input {i}       iceoryx2 accel + train")?,
+                InputConfig::Can { can, .. } => {
+                    writeln!(f, "input {i}       SocketCAN {}", can.iface)?
+                }
+            }
+        }
+        if let Some(o) = &self.can_output {
+            writeln!(
+                f,
+                "CAN output    {} (alarm 0x{:03x}, heartbeat 0x{:03x})",
+                o.iface, o.ids.brake_alarm_id, o.ids.heartbeat_id
+            )?;
+        }
         write!(f, "{}", self.eat)
     }
 }
@@ -966,6 +1043,72 @@ impl Validator<'_> {
             "ms (at least once a second)",
         )?;
 
+        let mut inputs = Vec::new();
+        if raw.input.is_empty() || raw.input.len() > 64 {
+            return Err(self.err(&[Key("input")], "expected 1 to 64 [[input]] tables"));
+        }
+        for (i, inp) in raw.input.iter().enumerate() {
+            let at = |k: &'static str| [Key("input"), Index(i), Key(k)];
+            match inp.kind.as_str() {
+                "iceoryx2" => {
+                    if inp.iface.is_some() || inp.ids.is_some() || inp.rcvbuf_bytes.is_some() {
+                        return Err(self.err(
+                            &at("kind"),
+                            "is \"iceoryx2\", which takes no iface, ids or rcvbuf_bytes",
+                        ));
+                    }
+                    if inputs.contains(&InputConfig::Iceoryx2) {
+                        return Err(self.err(
+                            &at("kind"),
+                            "is a second iceoryx2 input; one subscribes both services",
+                        ));
+                    }
+                    inputs.push(InputConfig::Iceoryx2);
+                }
+                "can" => {
+                    let iface = match &inp.iface {
+                        Some(s) if !s.is_empty() && s.len() < 16 => s.clone(),
+                        _ => return Err(self.err(&at("iface"), "is missing or invalid; expected an interface name such as \"can0\" (< 16 characters)")),
+                    };
+                    let mut can = crate::io::can::CanInputConfig::new(iface);
+                    if let Some(b) = inp.rcvbuf_bytes {
+                        can.rcvbuf_bytes = b;
+                    }
+                    if let Some(v) = inp.reconnect_min_ms {
+                        can.reconnect_min_ms = v;
+                    }
+                    if let Some(v) = inp.reconnect_max_ms {
+                        can.reconnect_max_ms = v;
+                    }
+                    let ids = self.can_ids(&at("ids"), inp.ids.clone(), &sensors)?;
+                    inputs.push(InputConfig::Can { can, ids });
+                }
+                other => {
+                    return Err(self.err(
+                        &at("kind"),
+                        format!("is {other:?}; expected \"iceoryx2\" or \"can\""),
+                    ));
+                }
+            }
+        }
+        let can_output = match &raw.can_output {
+            Some(o) => {
+                if o.iface.is_empty() || o.iface.len() >= 16 {
+                    return Err(self.err(
+                        &[Key("can_output"), Key("iface")],
+                        "expected an interface name such as \"can0\"",
+                    ));
+                }
+                let ids =
+                    self.can_ids(&[Key("can_output"), Key("ids")], o.ids.clone(), &sensors)?;
+                Some(CanOutputConfig {
+                    iface: o.iface.clone(),
+                    ids,
+                })
+            }
+            None => None,
+        };
+
         Ok(Config {
             source_name: self.file.to_owned(),
             text: self.text.to_owned(),
@@ -981,7 +1124,34 @@ impl Validator<'_> {
             record,
             iceoryx2,
             heartbeat_interval_ms,
+            inputs,
+            can_output,
         })
+    }
+
+    /// A CAN ID map: defaults if absent, checked by the codec, and every mapped sensor configured.
+    fn can_ids(
+        &self,
+        path: &[Seg<'_>],
+        ids: Option<crate::io::can::CanIdMap>,
+        sensors: &[SensorConfig],
+    ) -> Result<crate::io::can::CanIdMap, ConfigError> {
+        let ids = ids.unwrap_or_default();
+        crate::io::can::CanCodec::new(ids.clone()).map_err(|e| self.err(path, e.to_string()))?;
+        if let Some(n) = ids
+            .sensors
+            .iter()
+            .find(|n| !sensors.iter().any(|s| s.id == n.sensor_id))
+        {
+            return Err(self.err(
+                path,
+                format!(
+                    "maps node {} to sensor {}, which is not a [[sensor]]",
+                    n.node, n.sensor_id
+                ),
+            ));
+        }
+        Ok(ids)
     }
 
     fn eat(&self, e: &raw::Eat) -> Result<EatTable, ConfigError> {

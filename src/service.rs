@@ -14,9 +14,11 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use iceoryx2::prelude::*;
 
-use crate::alarm::{Action, AlarmCause, Engine, HealthKind};
-use crate::config::Config;
+use crate::alarm::{Action, AlarmCause, Engine, HealthKind, InputFault};
+use crate::config::{Config, InputConfig};
+use crate::io::can::{CanCodec, CanInput, CanIoError, CanOutput, SeqWidener};
 use crate::io::ice::{self, DaemonPorts, IceError, Input, Qos, ServiceNames};
+use crate::io::input::{InputEvent, InputSource};
 use crate::io::payload;
 use crate::types::{AlarmState, Mode, TimeNs};
 
@@ -37,6 +39,15 @@ pub enum ServiceError {
     /// The tokio runtime could not be built or a signal handler installed.
     #[error("runtime: {0}")]
     Runtime(#[source] std::io::Error),
+    /// A CAN interface could not be opened.
+    #[error(transparent)]
+    Can(#[from] CanIoError),
+    /// A CAN ID map is unusable (config validation normally catches this first).
+    #[error("CAN ids: {0}")]
+    CanIds(String),
+    /// An input adapter ended for good.
+    #[error(transparent)]
+    Input(#[from] crate::io::input::InputError),
 }
 
 /// The daemon's clock: UNIX time at start plus monotonic time since, so it never jumps.
@@ -274,11 +285,33 @@ fn hot_thread(
     let setup = || -> Result<_, ServiceError> {
         let node = ice::node("railquake-daemon")?;
         let names = ServiceNames::new(&cfg.iceoryx2.service_prefix);
-        let ports = DaemonPorts::open(&node, &names, Qos::from(&cfg.iceoryx2))?;
+        let with_ice = cfg.inputs.contains(&InputConfig::Iceoryx2);
+        let ports = DaemonPorts::open(&node, &names, Qos::from(&cfg.iceoryx2), with_ice)?;
         let reset = ResetInput::open(&node, &cfg.iceoryx2.service_prefix)?;
-        Ok((node, ports, reset))
+        let mut cans = Vec::new();
+        for (index, input) in cfg.inputs.iter().enumerate() {
+            if let InputConfig::Can { can, ids } = input {
+                let codec =
+                    CanCodec::new(ids.clone()).map_err(|e| ServiceError::CanIds(e.to_string()))?;
+                let input = CanInput::open(can.clone(), codec)?;
+                cans.push(CanPort {
+                    input,
+                    index: u32::try_from(index).unwrap_or(u32::MAX),
+                    seq: SeqWidener::new(),
+                });
+            }
+        }
+        let can_out = match &cfg.can_output {
+            Some(o) => {
+                let codec = CanCodec::new(o.ids.clone())
+                    .map_err(|e| ServiceError::CanIds(e.to_string()))?;
+                Some(CanOutput::open(&o.iface, codec)?)
+            }
+            None => None,
+        };
+        Ok((node, ports, reset, cans, can_out))
     };
-    let (node, ports, reset) = match setup() {
+    let (node, ports, reset, mut cans, can_out) = match setup() {
         Ok(x) => x,
         Err(e) => {
             let _ = ready.send(Err(e.to_string()));
@@ -293,6 +326,9 @@ fn hot_thread(
         ports: &ports,
         side,
         shared,
+        can_out,
+        can_pending: [None; CAN_PENDING],
+        poll_interval: Duration::from_secs_f64(cfg.iceoryx2.poll_interval_ms / 1000.0),
         heartbeat_ns: (cfg.heartbeat_interval_ms * 1e6) as u64,
         next_heartbeat_ns: 0,
         heartbeat_counter: 0,
@@ -318,10 +354,16 @@ fn hot_thread(
     );
     hot.heartbeat(true);
     let _ = ready.send(Ok(()));
-    let poll = Duration::from_secs_f64(cfg.iceoryx2.poll_interval_ms / 1000.0);
-    if cfg.iceoryx2.wait == crate::config::WaitMode::BusyPoll {
+    let poll = hot.poll_interval;
+    let busy = cfg.iceoryx2.wait == crate::config::WaitMode::BusyPoll;
+    if busy || !cans.is_empty() {
+        // With CAN inputs the hot thread blocks in the first CAN socket (up to the poll interval),
+        // so CAN frames wake it at once and iceoryx2 inputs are polled at least every interval.
         while !shared.shutdown.load(Ordering::Relaxed) {
-            hot.iteration(&reset)?;
+            if let Err(e) = hot.iteration(&reset, &mut cans, !busy) {
+                hot.final_heartbeat();
+                return Err(e);
+            }
         }
     } else {
         let waitset = WaitSetBuilder::new()
@@ -337,8 +379,13 @@ fn hot_thread(
                 detail: format!("{e:?}"),
             })
         };
-        let _g1 = attach(&ports.accel.listener)?;
-        let _g2 = attach(&ports.train.listener)?;
+        let (accel, train) = ports
+            .inputs
+            .as_ref()
+            .map(|(a, t)| (&a.listener, &t.listener))
+            .unzip();
+        let _g1 = accel.map(attach).transpose()?;
+        let _g2 = train.map(attach).transpose()?;
         let _g3 = attach(&reset.input.listener)?;
         let _tick = waitset.attach_interval(poll).map_err(|e| IceError {
             what: "attach interval".into(),
@@ -346,7 +393,7 @@ fn hot_thread(
         })?;
         let mut failure: Option<ServiceError> = None;
         let run = waitset.wait_and_process(|_id| {
-            if let Err(e) = hot.iteration(&reset) {
+            if let Err(e) = hot.iteration(&reset, &mut cans, false) {
                 failure = Some(e);
                 return CallbackProgression::Stop;
             }
@@ -392,11 +439,26 @@ pub fn send_reset(prefix: &str) -> Result<(), IceError> {
     out.send(1)
 }
 
+/// One CAN input of the hot thread.
+struct CanPort {
+    input: CanInput,
+    /// Its index in the config's `[[input]]` list.
+    index: u32,
+    /// Widens the wire's 8-bit sequence numbers so that wrap-around is not a gap.
+    seq: SeqWidener,
+}
+
+/// Alarm frames that could not be written to CAN yet (retried every iteration).
+const CAN_PENDING: usize = 64;
+
 /// The hot thread's state.
 struct Hot<'a> {
     engine: Engine,
     clock: Clock,
     ports: &'a DaemonPorts,
+    can_out: Option<CanOutput>,
+    can_pending: [Option<crate::types::BrakeAlarm>; CAN_PENDING],
+    poll_interval: Duration,
     side: &'a SyncSender<SideEvent>,
     shared: &'a Shared,
     heartbeat_ns: u64,
@@ -406,29 +468,36 @@ struct Hot<'a> {
 }
 
 impl Hot<'_> {
-    /// One pass: drain both inputs, tick, heartbeat.
-    fn iteration(&mut self, reset: &ResetInput) -> Result<(), ServiceError> {
-        self.ports.accel.drain_events();
-        self.ports.train.drain_events();
-        while let Some(r) = self.ports.train.receive()? {
-            let rx = self.clock.now_ns();
-            self.summary.train_reports += 1;
-            self.engine.handle_train(rx, &r.into());
-            self.flush_actions(None);
-        }
-        while let Some(s) = self.ports.accel.receive()? {
-            let rx_mono = self.clock.mono_ns();
-            let rx = self.clock.now_ns();
-            self.summary.samples += 1;
-            self.engine.handle_sample(rx, &s.into());
-            let published = self.flush_actions(Some(rx_mono));
-            if let Some(lat) = &mut self.summary.latency {
-                let done = self.clock.mono_ns() - rx_mono;
-                lat.sample_ns.push(done);
-                if published {
-                    lat.alarm_ns.push(done);
-                }
+    /// One pass: drain the inputs (blocking up to the poll interval in the first CAN input if
+    /// `block_on_can`), tick, retry CAN writes, heartbeat.
+    fn iteration(
+        &mut self,
+        reset: &ResetInput,
+        cans: &mut [CanPort],
+        block_on_can: bool,
+    ) -> Result<(), ServiceError> {
+        if let Some((accel, train)) = &self.ports.inputs {
+            accel.drain_events();
+            train.drain_events();
+            while let Some(r) = train.receive()? {
+                let rx = self.clock.now_ns();
+                self.summary.train_reports += 1;
+                self.engine.handle_train(rx, &r.into());
+                self.flush_actions();
             }
+            while let Some(s) = accel.receive()? {
+                self.on_sample(s.into());
+            }
+        }
+        for (i, port) in cans.iter_mut().enumerate() {
+            let timeout = if block_on_can && i == 0 {
+                self.poll_interval
+            } else {
+                Duration::ZERO
+            };
+            let CanPort { input, index, seq } = port;
+            let index = *index;
+            input.poll(timeout, &mut |ev| self.on_input_event(index, seq, ev))?;
         }
         reset.input.drain_events();
         let mut resets = 0;
@@ -441,7 +510,8 @@ impl Hot<'_> {
             self.engine.handle_reset(now);
         }
         self.engine.handle_tick(now);
-        self.flush_actions(None);
+        self.flush_actions();
+        self.retry_can();
         self.heartbeat(false);
         self.shared
             .alive_mono_ns
@@ -449,9 +519,63 @@ impl Hot<'_> {
         Ok(())
     }
 
+    fn on_sample(&mut self, s: crate::types::AccelSample) {
+        let rx_mono = self.clock.mono_ns();
+        let rx = self.clock.now_ns();
+        self.summary.samples += 1;
+        self.engine.handle_sample(rx, &s);
+        let published = self.flush_actions();
+        if let Some(lat) = &mut self.summary.latency {
+            let done = self.clock.mono_ns() - rx_mono;
+            lat.sample_ns.push(done);
+            if published {
+                lat.alarm_ns.push(done);
+            }
+        }
+    }
+
+    fn on_input_event(&mut self, input: u32, seq: &mut SeqWidener, ev: InputEvent) {
+        let now = self.clock.now_ns();
+        let fault = match ev {
+            InputEvent::Accel(mut s) => {
+                s.seq = seq.widen(s.sensor_id, s.seq);
+                self.on_sample(s);
+                return;
+            }
+            InputEvent::Train(r) => {
+                self.summary.train_reports += 1;
+                self.engine.handle_train(now, &r);
+                self.flush_actions();
+                return;
+            }
+            InputEvent::BadFrame { .. } => InputFault::BadFrame,
+            InputEvent::BusError { error, .. } => InputFault::BusError {
+                bus_off: error.is_bus_off(),
+            },
+            InputEvent::Overflow { dropped, .. } => InputFault::Overflow { dropped },
+            InputEvent::LinkDown { .. } => InputFault::LinkDown,
+            InputEvent::LinkUp { .. } => InputFault::LinkUp,
+        };
+        self.engine.handle_input_fault(now, input, fault);
+        self.flush_actions();
+    }
+
+    /// Retries alarm frames that CAN refused earlier (full queue, link down), oldest first.
+    fn retry_can(&mut self) {
+        let Some(out) = &mut self.can_out else { return };
+        for slot in &mut self.can_pending {
+            if let Some(alarm) = slot {
+                if out.send_alarm(alarm).is_err() {
+                    return;
+                }
+                *slot = None;
+            }
+        }
+    }
+
     /// Publishes alarms at once, then hands every action to the side thread. Returns whether an
     /// alarm was published.
-    fn flush_actions(&mut self, _rx_mono: Option<u64>) -> bool {
+    fn flush_actions(&mut self) -> bool {
         let mut published = false;
         while let Some(mut action) = self.engine.poll_action() {
             if let Action::Alarm { alarm, cause } = &mut action {
@@ -464,6 +588,15 @@ impl Hot<'_> {
                 } else {
                     self.summary.alarms_published += 1;
                     published = true;
+                }
+                if let Some(out) = &mut self.can_out
+                    && let Err(e) = out.send_alarm(alarm)
+                {
+                    tracing::error!(error = %e, train_id = alarm.train_id, "alarm frame not written to CAN; retrying");
+                    match self.can_pending.iter_mut().find(|p| p.is_none()) {
+                        Some(slot) => *slot = Some(*alarm),
+                        None => tracing::error!("CAN retry queue full: alarm frame lost on CAN"),
+                    }
                 }
                 if alarm.state == AlarmState::Raised {
                     // A raised alarm makes the next heartbeat immediate.
@@ -495,6 +628,11 @@ impl Hot<'_> {
         } else {
             self.summary.heartbeats += 1;
         }
+        if let Some(out) = &mut self.can_out
+            && let Err(e) = out.send_heartbeat(&status)
+        {
+            tracing::warn!(error = %e, "heartbeat frame not written to CAN");
+        }
         self.to_side(SideEvent::Status(status));
     }
 
@@ -506,6 +644,9 @@ impl Hot<'_> {
         wire.mode = payload::MODE_STOPPING;
         if self.ports.status.send(wire).is_ok() {
             self.summary.heartbeats += 1;
+        }
+        if let Some(out) = &mut self.can_out {
+            let _ = out.send_final_heartbeat(&status);
         }
         tracing::info!(mode = ?status.mode, active_alarms = status.active_alarms, "last heartbeat published (stopping)");
     }

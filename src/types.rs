@@ -131,4 +131,6 @@ pub struct Status {
     pub rejected_samples: u64,
     /// Total sequence gaps seen.
     pub sequence_gaps: u64,
+    /// Total input faults (bad frames, bus errors, overflows, link losses).
+    pub input_faults: u64,
 }

@@ -290,6 +290,7 @@ fn alarm_and_heartbeat_frames_read_alike_through_dbc_and_codec() {
         eat_hash: 0,
         rejected_samples: 0,
         sequence_gaps: 0,
+        input_faults: 0,
     };
     let h = codec().encode_heartbeat(&status, 250);
     let msg = message(&dbc, h.id);

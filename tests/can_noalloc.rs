@@ -39,6 +39,7 @@ fn decode_and_encode_allocate_nothing() {
         eat_hash: 2,
         rejected_samples: 0,
         sequence_gaps: 0,
+        input_faults: 0,
     };
     let frames: [(u32, &[u8]); 6] = [
         (0x201, &[1, 0, 2, 0, 3, 0, 4, 0]),

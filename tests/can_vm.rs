@@ -190,6 +190,7 @@ fn status(healthy: u32, active_alarms: u32) -> Status {
         eat_hash: 0,
         rejected_samples: 0,
         sequence_gaps: 0,
+        input_faults: 0,
     }
 }
 

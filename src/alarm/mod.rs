@@ -91,6 +91,39 @@ pub enum WarningKind {
     TooManyTrains,
     /// The action queue outgrew its capacity (value: its length): drain it after every call.
     ActionQueueGrew,
+    /// An input frame could not be decoded (value: the input index).
+    BadFrame,
+    /// A CAN error frame (value: the input index).
+    BusError,
+    /// A CAN controller went bus-off (value: the input index).
+    BusOff,
+    /// The kernel dropped input frames (value: how many).
+    InputOverflow,
+    /// An input link went down (value: the input index): the mode is degraded until it is back.
+    LinkDown,
+    /// An input link is back (value: the input index).
+    LinkUp,
+}
+
+/// A fault reported by an input adapter (not by a sensor's data).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InputFault {
+    /// A frame that could not be decoded.
+    BadFrame,
+    /// A bus error frame; `bus_off` when the controller left the bus.
+    BusError {
+        /// The controller is bus-off.
+        bus_off: bool,
+    },
+    /// Frames dropped by the kernel.
+    Overflow {
+        /// How many.
+        dropped: u32,
+    },
+    /// The link went down.
+    LinkDown,
+    /// The link came back.
+    LinkUp,
 }
 
 /// Why a train's threshold changed.
@@ -279,6 +312,8 @@ pub struct Counters {
     pub missing: u64,
     /// Train reports handled.
     pub train_reports: u64,
+    /// Input faults (bad frames, bus errors, overflows, link losses).
+    pub input_faults: u64,
     /// Alarms raised.
     pub alarms_raised: u64,
 }
@@ -323,6 +358,8 @@ pub struct Engine {
     train_overflow_until_ns: TimeNs,
     /// No time-driven change (stale, release, episode end) can happen before this.
     next_due_ns: TimeNs,
+    /// Bit set of inputs whose link is down (input index < 64).
+    links_down: u64,
     counters: Counters,
 }
 
@@ -385,6 +422,7 @@ impl Engine {
             healthy,
             train_overflow_until_ns: 0,
             next_due_ns: 0,
+            links_down: 0,
             counters: Counters::default(),
             s,
         };
@@ -712,6 +750,37 @@ impl Engine {
         due.max(now)
     }
 
+    /// A fault of input `input` (its index in the config's `[[input]]` list). Link losses make the
+    /// mode degraded until the link is back; sensors behind a lost link also go stale on their own.
+    pub fn handle_input_fault(&mut self, now_ns: TimeNs, input: u32, fault: InputFault) {
+        let now = self.advance(now_ns);
+        self.counters.input_faults += 1;
+        let bit = 1u64 << input.min(63);
+        let (kind, value) = match fault {
+            InputFault::BadFrame => (WarningKind::BadFrame, f64::from(input)),
+            InputFault::BusError { bus_off: true } => (WarningKind::BusOff, f64::from(input)),
+            InputFault::BusError { bus_off: false } => (WarningKind::BusError, f64::from(input)),
+            InputFault::Overflow { dropped } => (WarningKind::InputOverflow, f64::from(dropped)),
+            InputFault::LinkDown => {
+                self.links_down |= bit;
+                (WarningKind::LinkDown, f64::from(input))
+            }
+            InputFault::LinkUp => {
+                self.links_down &= !bit;
+                (WarningKind::LinkUp, f64::from(input))
+            }
+        };
+        self.push(Action::Warning {
+            t_ns: now,
+            kind,
+            train_id: 0,
+            value,
+        });
+        if matches!(fault, InputFault::LinkDown | InputFault::LinkUp) {
+            self.recompute_mode(now);
+        }
+    }
+
     /// An operator reset: releases every latched alarm whose quiet time has elapsed; the others
     /// stay latched and each gets a [`Action::ResetRefused`].
     pub fn handle_reset(&mut self, now_ns: TimeNs) {
@@ -745,6 +814,7 @@ impl Engine {
             eat_hash: self.eat.content_hash(),
             rejected_samples: self.counters.rejected,
             sequence_gaps: self.counters.gaps,
+            input_faults: self.counters.input_faults,
         }
     }
 
@@ -1050,12 +1120,12 @@ impl Engine {
         } else {
             self.s.vote_k.saturating_sub(n - h).max(1)
         };
-        let mode = if h == n {
-            Mode::Normal
-        } else if h > 0 {
-            Mode::Degraded
-        } else {
+        let mode = if h == 0 {
             Mode::Failed
+        } else if h == n && self.links_down == 0 {
+            Mode::Normal
+        } else {
+            Mode::Degraded
         };
         if h == self.healthy && k_eff == self.vote_k_eff && mode == self.mode {
             return;

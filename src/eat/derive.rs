@@ -44,7 +44,10 @@ pub struct Simplify {
 
 impl Default for Simplify {
     fn default() -> Self {
-        Simplify { reduction: 0.8, knee_kmh: None }
+        Simplify {
+            reduction: 0.8,
+            knee_kmh: None,
+        }
     }
 }
 
@@ -81,7 +84,11 @@ pub fn limit_curves(sweep: &SweepResult) -> LimitCurves {
                         min = Some(min.map_or(p, |m: f64| m.min(p)));
                     }
                 }
-                CurvePoint { speed_kmh: v, pga_gal: min.unwrap_or(cap), reached: min.is_some() }
+                CurvePoint {
+                    speed_kmh: v,
+                    pga_gal: min.unwrap_or(cap),
+                    reached: min.is_some(),
+                }
             })
             .collect()
     };
@@ -102,8 +109,10 @@ pub fn simplify(envelope: &[CurvePoint], s: &Simplify) -> Result<Vec<(f64, f64)>
     if envelope.is_empty() {
         return Err(DeriveError::Empty);
     }
-    let reduced: Vec<(f64, f64)> =
-        envelope.iter().map(|p| (p.speed_kmh, p.pga_gal * s.reduction)).collect();
+    let reduced: Vec<(f64, f64)> = envelope
+        .iter()
+        .map(|p| (p.speed_kmh, p.pga_gal * s.reduction))
+        .collect();
     if let Some(&(speed_kmh, pga_gal)) = reduced.iter().find(|(_, g)| *g < FLOOR_GAL) {
         return Err(DeriveError::TooLow { speed_kmh, pga_gal });
     }
@@ -132,7 +141,15 @@ fn form(reduced: &[(f64, f64)], knee: f64) -> Vec<(f64, f64)> {
         .map(|(_, g)| *g)
         .fold(f64::INFINITY, f64::min);
     // Every reduced value is ≥ 1 Gal, so c ≥ 1 whenever a point lies at or below the knee.
-    let c = if c.is_finite() { c.floor() } else { reduced.iter().map(|p| p.1).fold(f64::INFINITY, f64::min).floor() };
+    let c = if c.is_finite() {
+        c.floor()
+    } else {
+        reduced
+            .iter()
+            .map(|p| p.1)
+            .fold(f64::INFINITY, f64::min)
+            .floor()
+    };
     let slope = reduced
         .iter()
         .filter(|(v, _)| *v > knee)
@@ -165,7 +182,10 @@ fn form(reduced: &[(f64, f64)], knee: f64) -> Vec<(f64, f64)> {
 const FLOOR_GAL: f64 = 1.0;
 
 fn area(table: &[(f64, f64)]) -> f64 {
-    table.windows(2).map(|w| 0.5 * (w[0].1 + w[1].1) * (w[1].0 - w[0].0)).sum()
+    table
+        .windows(2)
+        .map(|w| 0.5 * (w[0].1 + w[1].1) * (w[1].0 - w[0].0))
+        .sum()
 }
 
 /// The table evaluated at `v` (linear between points, constant outside).
@@ -173,10 +193,9 @@ pub fn eval(table: &[(f64, f64)], v: f64) -> f64 {
     match (table.first(), table.last()) {
         (Some(f), _) if v <= f.0 => f.1,
         (_, Some(l)) if v >= l.0 => l.1,
-        _ => table
-            .windows(2)
-            .find(|w| v <= w[1].0)
-            .map_or(0.0, |w| w[0].1 + (v - w[0].0) / (w[1].0 - w[0].0) * (w[1].1 - w[0].1)),
+        _ => table.windows(2).find(|w| v <= w[1].0).map_or(0.0, |w| {
+            w[0].1 + (v - w[0].0) / (w[1].0 - w[0].0) * (w[1].1 - w[0].1)
+        }),
     }
 }
 
@@ -186,7 +205,14 @@ mod tests {
     use proptest::prelude::*;
 
     fn env(points: &[(f64, f64)]) -> Vec<CurvePoint> {
-        points.iter().map(|&(v, g)| CurvePoint { speed_kmh: v, pga_gal: g, reached: true }).collect()
+        points
+            .iter()
+            .map(|&(v, g)| CurvePoint {
+                speed_kmh: v,
+                pga_gal: g,
+                reached: true,
+            })
+            .collect()
     }
 
     #[test]

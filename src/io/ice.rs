@@ -242,13 +242,11 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Output<T> {
     }
 }
 
-/// The daemon's four services.
+/// The daemon's services.
 #[derive(Debug)]
 pub struct DaemonPorts {
-    /// `railquake/accel` subscriber.
-    pub accel: Input<AccelSample>,
-    /// `railquake/train` subscriber.
-    pub train: Input<TrainReport>,
+    /// `railquake/accel` and `railquake/train` subscribers, when iceoryx2 is an input.
+    pub inputs: Option<(Input<AccelSample>, Input<TrainReport>)>,
     /// `railquake/alarm` publisher.
     pub alarm: Output<BrakeAlarm>,
     /// `railquake/status` publisher.
@@ -256,15 +254,23 @@ pub struct DaemonPorts {
 }
 
 impl DaemonPorts {
-    /// Opens all four on this thread.
+    /// Opens them on this thread; the input services only if `with_inputs`.
     pub fn open(
         node: &Node<ipc::Service>,
         names: &ServiceNames,
         qos: Qos,
+        with_inputs: bool,
     ) -> Result<Self, IceError> {
+        let inputs = if with_inputs {
+            Some((
+                Input::open(node, &names.accel, qos)?,
+                Input::open(node, &names.train, qos)?,
+            ))
+        } else {
+            None
+        };
         Ok(DaemonPorts {
-            accel: Input::open(node, &names.accel, qos)?,
-            train: Input::open(node, &names.train, qos)?,
+            inputs,
             alarm: Output::open(node, &names.alarm, qos)?,
             status: Output::open(node, &names.status, qos)?,
         })

@@ -74,7 +74,7 @@ pub struct BrakeAlarm {
     pub reserved: u32,
 }
 
-/// The heartbeat (`railquake/status`), at least once a second. 72 bytes.
+/// The heartbeat (`railquake/status`), at least once a second. 80 bytes.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("Status")]
@@ -105,6 +105,8 @@ pub struct Status {
     pub trains_in_zone: u32,
     /// Heartbeat counter (wraps).
     pub counter: u32,
+    /// Input faults so far (bad frames, bus errors, kernel drops, link losses).
+    pub input_faults: u64,
 }
 
 /// Mode value of the last heartbeat sent on shutdown.
@@ -219,6 +221,7 @@ impl Status {
             active_alarms: s.active_alarms,
             trains_in_zone: s.trains_in_zone,
             counter,
+            input_faults: s.input_faults,
         }
     }
 }
@@ -248,8 +251,9 @@ mod tests {
         assert_eq!(offset_of!(BrakeAlarm, train_id), 24);
         assert_eq!(offset_of!(BrakeAlarm, pga_gal), 40);
         assert_eq!(offset_of!(BrakeAlarm, reserved), 52);
-        assert_eq!(size_of::<Status>(), 72);
+        assert_eq!(size_of::<Status>(), 80);
         assert_eq!(offset_of!(Status, mode), 40);
         assert_eq!(offset_of!(Status, counter), 68);
+        assert_eq!(offset_of!(Status, input_faults), 72);
     }
 }

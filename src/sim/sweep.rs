@@ -36,7 +36,11 @@ pub struct Limits {
 
 impl Default for Limits {
     fn default() -> Self {
-        Limits { qp: 0.8, lateral_force_kn: 80.0, body_lat_acc_g: 0.10 }
+        Limits {
+            qp: 0.8,
+            lateral_force_kn: 80.0,
+            body_lat_acc_g: 0.10,
+        }
     }
 }
 
@@ -94,7 +98,9 @@ impl SweepSettings {
     pub fn paper() -> SweepSettings {
         SweepSettings {
             speeds_kmh: (0..=20).map(|i| f64::from(i) * 20.0).collect(),
-            pga_grid_gal: (0..=12).map(|i| f64::from(i) * 0.02 * crate::config::GAL_PER_G).collect(),
+            pga_grid_gal: (0..=12)
+                .map(|i| f64::from(i) * 0.02 * crate::config::GAL_PER_G)
+                .collect(),
             bisection_steps: 4,
             limits: Limits::default(),
         }
@@ -151,7 +157,9 @@ pub enum SweepError {
     #[error("sweep settings: {0}")]
     Settings(String),
     /// A run failed.
-    #[error("run at {speed_kmh} km/h, record {record} ({name}), {pga_gal:.1} Gal failed: {message}")]
+    #[error(
+        "run at {speed_kmh} km/h, record {record} ({name}), {pga_gal:.1} Gal failed: {message}"
+    )]
     Run {
         /// Speed.
         speed_kmh: f64,
@@ -192,7 +200,9 @@ pub fn run(
         ));
     }
     if settings.speeds_kmh.is_empty() || settings.speeds_kmh.windows(2).any(|w| w[1] <= w[0]) {
-        return Err(SweepError::Settings("speeds_kmh must be non-empty and rise".into()));
+        return Err(SweepError::Settings(
+            "speeds_kmh must be non-empty and rise".into(),
+        ));
     }
     let n_rec = eval.records();
     if n_rec == 0 {
@@ -237,11 +247,16 @@ fn one_job(
 ) -> Result<(Critical, Vec<RunRecord>), SweepError> {
     let limits = &s.limits;
     let mut runs = Vec::new();
-    let mut call = |pga_gal: f64, grid: bool, runs: &mut Vec<RunRecord>| {
+    let call = |pga_gal: f64, grid: bool, runs: &mut Vec<RunRecord>| {
         eval.evaluate(speed_kmh, record, pga_gal)
-            .map(|indices| {
-                runs.push(RunRecord { speed_kmh, record, pga_gal, grid, indices });
-                indices
+            .inspect(|&indices| {
+                runs.push(RunRecord {
+                    speed_kmh,
+                    record,
+                    pga_gal,
+                    grid,
+                    indices,
+                })
             })
             .map_err(|message| SweepError::Run {
                 speed_kmh,
@@ -308,13 +323,22 @@ fn one_job(
         }
     });
     Ok((
-        Critical { speed_kmh, record, per_criterion_gal: per, envelope_gal, non_monotone },
+        Critical {
+            speed_kmh,
+            record,
+            per_criterion_gal: per,
+            envelope_gal,
+            non_monotone,
+        },
         runs,
     ))
 }
 
 fn max_utilisation(i: &Indices, l: &Limits) -> f64 {
-    CRITERIA.iter().map(|c| c.utilisation(i, l)).fold(0.0, f64::max)
+    CRITERIA
+        .iter()
+        .map(|c| c.utilisation(i, l))
+        .fold(0.0, f64::max)
 }
 
 /// The PGA where utilisation reaches 1 on the line between two points (clamped to the bracket).
@@ -361,7 +385,11 @@ mod tests {
             if want <= s.pga_grid_gal[12] {
                 // Linear indices: interpolation is exact (to rounding).
                 let got = c.envelope_gal.unwrap();
-                assert!((got - want).abs() < 1e-6, "{} km/h: {got} vs {want}", c.speed_kmh);
+                assert!(
+                    (got - want).abs() < 1e-6,
+                    "{} km/h: {got} vs {want}",
+                    c.speed_kmh
+                );
                 assert!((c.per_criterion_gal[0].unwrap() - want).abs() < 1e-6);
             }
             assert!(c.non_monotone.is_empty());
@@ -374,7 +402,12 @@ mod tests {
     impl Evaluator for Bump {
         fn evaluate(&self, _v: f64, _r: usize, pga: f64) -> Result<Indices, String> {
             let b = 0.15 * (-((pga - 100.0) / 30.0).powi(2)).exp();
-            Ok(Indices { qp: 0.0, lateral_force_kn: 0.0, body_lat_acc_g: b, unloading_ratio: 0.0 })
+            Ok(Indices {
+                qp: 0.0,
+                lateral_force_kn: 0.0,
+                body_lat_acc_g: b,
+                unloading_ratio: 0.0,
+            })
         }
         fn records(&self) -> usize {
             1
@@ -386,7 +419,10 @@ mod tests {
 
     #[test]
     fn non_monotone_index_takes_first_crossing_and_is_reported() {
-        let s = SweepSettings { speeds_kmh: vec![0.0], ..SweepSettings::paper() };
+        let s = SweepSettings {
+            speeds_kmh: vec![0.0],
+            ..SweepSettings::paper()
+        };
         let r = run(&Bump, &s, &|_, _| {}).unwrap();
         let c = &r.critical[0];
         // 0.15·exp(−((p−100)/30)²) = 0.10 at p = 100 − 30·sqrt(ln 1.5) ≈ 80.9 Gal; bisection (4 steps)
@@ -400,7 +436,10 @@ mod tests {
     #[test]
     fn result_is_independent_of_thread_count() {
         let s = SweepSettings::paper();
-        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
         let a = one.install(|| run(&Linear, &s, &|_, _| {}).unwrap());
         let b = run(&Linear, &s, &|_, _| {}).unwrap();
         assert_eq!(a, b);

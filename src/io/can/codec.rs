@@ -901,6 +901,7 @@ mod tests {
             eat_hash: 0,
             rejected_samples: 0,
             sequence_gaps: 0,
+            input_faults: 0,
         };
         let h = codec().encode_heartbeat(&st, 9);
         assert_eq!(
