@@ -1,0 +1,831 @@
+//! The coupled run: a train of vehicles on the modal bridge under track irregularity and uniform
+//! ground motion, advanced by Zhai's explicit method; the vehicles couple only through the bridge.
+//!
+//! Formulation (model.md §4): displacements relative to the moving ground; every vehicle body and the
+//! bridge carry the inertia load −M·a_g; contact uses relative displacements only. The bridge modes
+//! advance every `bridge_substeps` steps; between their updates the deck motion seen by the wheels
+//! is extrapolated to second order from the last bridge state, and the wheel loads are averaged over
+//! the interval.
+//!
+//! **Architecture invariant:** after [`Simulator::run`] has sized its buffers, the step loop does not
+//! allocate.
+
+use std::time::Instant;
+
+use serde::Serialize;
+
+use super::bridge::BridgeModel;
+use super::config::{Model, SIMULATION_FILE};
+use super::contact::{CreepUpdate, flange_force, hertz_compression, hertz_force, hertz_stiffness};
+use super::ground::GroundMotion;
+pub use super::indices::{BodyEvent, WheelEvent};
+use super::indices::{MovingMean, Peak};
+use super::integrator::zhai_predict;
+use super::irregularity::{HALF_GAUGE_B_M, Profile};
+use super::vehicle::{
+    FIRST_WHEELSET, PITCH, ROLL, SLOTS, VEHICLE_SLOTS, VehicleLayout, Y, YAW, Z, apply_force,
+};
+use super::{GAL_IN_M_PER_S2, GRAVITY_M_PER_S2, SimError};
+
+/// Stability margin: the step must satisfy Δt·ω_max ≤ this (Zhai ψ = φ = ½ is stable to 2).
+pub const OMEGA_DT_LIMIT: f64 = 1.0;
+/// Damping margin: c/m·Δt ≤ this (the scheme is stable to 1).
+pub const DAMPING_DT_LIMIT: f64 = 0.5;
+
+/// One case to simulate.
+#[derive(Debug, Clone)]
+pub struct Scenario {
+    /// Train speed, km/h (0 for a train standing on the bridge).
+    pub speed_kmh: f64,
+    /// Target horizontal PGA, Gal; both components are scaled by one factor (0 for no quake).
+    pub pga_gal: f64,
+    /// The unscaled ground motion (`None` for no quake).
+    pub ground: Option<GroundMotion>,
+    /// Record time at which the front axle reaches the bridge, s. `None` centres the passage on the
+    /// horizontal peak (the train is on the bridge during the strong motion).
+    pub entry_time_s: Option<f64>,
+    /// Seed of the track irregularity.
+    pub irregularity_seed: u64,
+    /// Optional cap on the simulated duration, s.
+    pub duration_s: Option<f64>,
+    /// Keep time histories.
+    pub record_history: bool,
+}
+
+impl Scenario {
+    /// A quake-free run at `speed_kmh` with irregularity seed 1.
+    pub fn quiet(speed_kmh: f64) -> Scenario {
+        Scenario {
+            speed_kmh,
+            pga_gal: 0.0,
+            ground: None,
+            entry_time_s: None,
+            irregularity_seed: 1,
+            duration_s: None,
+            record_history: false,
+        }
+    }
+}
+
+/// Sampled time histories of a run.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct History {
+    /// Time, s.
+    pub t_s: Vec<f64>,
+    /// Lateral ground acceleration, Gal.
+    pub ground_lat_gal: Vec<f64>,
+    /// Vertical ground acceleration, Gal.
+    pub ground_vert_gal: Vec<f64>,
+    /// Largest filtered Q/P over all wheels.
+    pub max_qp: Vec<f64>,
+    /// Largest filtered |Q| over all wheels, kN.
+    pub max_lateral_force_kn: Vec<f64>,
+    /// Smallest filtered P over all wheels, kN.
+    pub min_wheel_load_kn: Vec<f64>,
+    /// Largest filtered absolute car-body lateral acceleration, g.
+    pub max_body_lat_acc_g: Vec<f64>,
+    /// Largest midspan deflection over the spans (downward positive), mm.
+    pub max_midspan_deflection_mm: Vec<f64>,
+}
+
+/// The indices of one run.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunResult {
+    /// Largest filtered derailment coefficient Q/P.
+    pub max_qp: f64,
+    /// Where and when.
+    pub max_qp_at: Option<WheelEvent>,
+    /// Largest filtered wheel–rail lateral force, kN.
+    pub max_lateral_force_kn: f64,
+    /// Where and when.
+    pub max_lateral_force_at: Option<WheelEvent>,
+    /// Largest filtered absolute car-body lateral acceleration at the floor, g.
+    pub max_body_lat_acc_g: f64,
+    /// Where and when.
+    pub max_body_lat_acc_at: Option<BodyEvent>,
+    /// Largest filtered absolute car-body vertical acceleration at the floor, g.
+    pub max_body_vert_acc_g: f64,
+    /// Largest wheel unloading ratio (P₀ − P)/P₀ of the filtered load.
+    pub max_unloading_ratio: f64,
+    /// Where and when.
+    pub max_unloading_at: Option<WheelEvent>,
+    /// Whether any wheel's filtered load fell below 5 % of static (Q/P is not evaluated there).
+    pub wheel_lift: bool,
+    /// Largest downward midspan deflection relative to the ground, mm.
+    pub max_midspan_deflection_mm: f64,
+    /// The span (1-based) where it occurred.
+    pub max_midspan_deflection_span: usize,
+    /// Largest absolute vertical deck acceleration at a midspan, m/s².
+    pub max_deck_vert_acc_m_s2: f64,
+    /// Largest absolute lateral deck acceleration at a midspan, m/s².
+    pub max_deck_lat_acc_m_s2: f64,
+    /// Static wheel load, kN.
+    pub static_wheel_load_kn: f64,
+    /// Integration steps taken.
+    pub steps: u64,
+    /// Integration step, s.
+    pub dt_s: f64,
+    /// First simulated time (record time), s.
+    pub t_start_s: f64,
+    /// Last simulated time, s.
+    pub t_end_s: f64,
+    /// Record time at which the front axle reached the bridge, s.
+    pub entry_time_s: f64,
+    /// Bridge modes used.
+    pub bridge_modes: usize,
+    /// Wall-clock time of the step loop, s (informative; never part of a digest).
+    pub wall_s: f64,
+    /// Time histories, if requested.
+    pub history: Option<History>,
+}
+
+impl RunResult {
+    /// The physics outputs as bit patterns, for golden digests (wall time excluded).
+    pub fn digest_words(&self) -> Vec<u64> {
+        vec![
+            self.max_qp.to_bits(),
+            self.max_lateral_force_kn.to_bits(),
+            self.max_body_lat_acc_g.to_bits(),
+            self.max_body_vert_acc_g.to_bits(),
+            self.max_unloading_ratio.to_bits(),
+            self.max_midspan_deflection_mm.to_bits(),
+            self.max_deck_vert_acc_m_s2.to_bits(),
+            self.max_deck_lat_acc_m_s2.to_bits(),
+            self.steps,
+        ]
+    }
+}
+
+/// Checks the time step against the stiffest rates of the model, before any computation.
+pub fn check_time_step(model: &Model) -> Result<(), SimError> {
+    let sim = Rates::of(model);
+    let dt = model.solver.integrator.dt_s;
+    let w = sim.omega_max;
+    if dt * w > OMEGA_DT_LIMIT {
+        return Err(SimError::config(
+            SIMULATION_FILE,
+            "integrator.dt_s",
+            dt,
+            &format!(
+                "unstable: dt·ω_max = {:.3} > {OMEGA_DT_LIMIT} (ω_max = {w:.0} rad/s, from {}); use dt_s ≤ {:.2e}",
+                dt * w,
+                sim.omega_source,
+                OMEGA_DT_LIMIT / w
+            ),
+        ));
+    }
+    if dt * sim.damping_max > DAMPING_DT_LIMIT {
+        return Err(SimError::config(
+            SIMULATION_FILE,
+            "integrator.dt_s",
+            dt,
+            &format!(
+                "unstable: dt·c/m = {:.3} > {DAMPING_DT_LIMIT} (suspension damping); use dt_s ≤ {:.2e}",
+                dt * sim.damping_max,
+                DAMPING_DT_LIMIT / sim.damping_max
+            ),
+        ));
+    }
+    let dtb = dt * model.solver.integrator.bridge_substeps as f64;
+    let wb = 2.0 * std::f64::consts::PI * model.bridge.modes.cutoff_hz;
+    if !model.bridge.modes.rigid && dtb * wb > OMEGA_DT_LIMIT {
+        return Err(SimError::config(
+            SIMULATION_FILE,
+            "integrator.bridge_substeps",
+            model.solver.integrator.bridge_substeps,
+            &format!(
+                "unstable: the bridge step {dtb:.2e} s times ω_cutoff {wb:.0} rad/s exceeds {OMEGA_DT_LIMIT}"
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// The stiffest rates of the model, for the step check.
+struct Rates {
+    omega_max: f64,
+    omega_source: &'static str,
+    damping_max: f64,
+}
+
+impl Rates {
+    fn of(model: &Model) -> Rates {
+        let v = &model.vehicle;
+        let c = &model.track.contact;
+        let g = c.hertz_g(v.wheel_radius_m);
+        let p0 = v.static_wheel_load_n();
+        // Dynamic loads up to 3·P0 raise the Hertz and tangential stiffness.
+        let kh = hertz_stiffness(3.0 * p0, g);
+        let kt = c.tangential_stiffness_n_per_m * 3.0f64.powf(2.0 / 3.0);
+        let a0 = v.half_contact_span_m;
+        let long = c.creep_longitudinal_n / c.creep_lateral_n;
+        let layout = VehicleLayout::new(v, hertz_compression(p0, g));
+        let (ks, cs) = layout.stiffest_rates();
+        let cands = [
+            (
+                2.0 * kh / v.wheelset_mass_kg,
+                "Hertz contact, wheelset bounce",
+            ),
+            (
+                2.0 * kh * a0 * a0 / v.wheelset_roll_inertia_kg_m2,
+                "Hertz contact, wheelset roll",
+            ),
+            (
+                2.0 * kt / v.wheelset_mass_kg + c.flange_stiffness_n_per_m / v.wheelset_mass_kg,
+                "tangential contact and flange, wheelset lateral",
+            ),
+            (
+                2.0 * kt * long * a0 * a0 / v.wheelset_yaw_inertia_kg_m2,
+                "tangential contact, wheelset yaw",
+            ),
+            (ks, "suspension"),
+        ];
+        let mut best = cands[0];
+        for cand in cands {
+            if cand.0 > best.0 {
+                best = cand;
+            }
+        }
+        Rates {
+            omega_max: best.0.sqrt(),
+            omega_source: best.1,
+            damping_max: cs,
+        }
+    }
+}
+
+/// A model prepared for many runs: the bridge modes and vehicle layout are computed once.
+#[derive(Debug, Clone)]
+pub struct Simulator {
+    model: Model,
+    bridge: BridgeModel,
+    layout: VehicleLayout,
+    hertz_g: f64,
+    p0_n: f64,
+}
+
+/// Runs one scenario on a model (prepares the model first; use [`Simulator`] for many runs).
+pub fn run(model: &Model, scenario: &Scenario) -> Result<RunResult, SimError> {
+    Simulator::new(model)?.run(scenario)
+}
+
+const SIDES: [(f64, &str); 2] = [(1.0, "left"), (-1.0, "right")];
+
+impl Simulator {
+    /// Validates the model and computes the bridge modes.
+    pub fn new(model: &Model) -> Result<Simulator, SimError> {
+        model.validate()?;
+        let bridge = BridgeModel::build(&model.bridge)?;
+        let hertz_g = model.track.contact.hertz_g(model.vehicle.wheel_radius_m);
+        let p0_n = model.vehicle.static_wheel_load_n();
+        let layout = VehicleLayout::new(&model.vehicle, hertz_compression(p0_n, hertz_g));
+        Ok(Simulator {
+            model: model.clone(),
+            bridge,
+            layout,
+            hertz_g,
+            p0_n,
+        })
+    }
+
+    /// The bridge modal model.
+    pub fn bridge(&self) -> &BridgeModel {
+        &self.bridge
+    }
+
+    /// The model.
+    pub fn model(&self) -> &Model {
+        &self.model
+    }
+
+    /// Length of the train from the first to the last axle, m.
+    pub fn train_length_m(&self) -> f64 {
+        let v = &self.model.vehicle;
+        (self.model.solver.train.vehicles as f64 - 1.0) * v.car_length_m + v.axle_span_m()
+    }
+
+    /// Position of wheelset `ws` (0..4) of vehicle `i` behind the front axle, m.
+    fn axle_offset_m(&self, i: usize, ws: usize) -> f64 {
+        let v = &self.model.vehicle;
+        let front = v.half_bogie_spacing_m + v.half_wheelbase_m;
+        front + i as f64 * v.car_length_m - self.layout.body_x_m[FIRST_WHEELSET + ws]
+    }
+
+    /// Runs one scenario.
+    pub fn run(&self, sc: &Scenario) -> Result<RunResult, SimError> {
+        let m = &self.model;
+        let scen = "scenario";
+        if !(sc.speed_kmh.is_finite() && (0.0..=600.0).contains(&sc.speed_kmh)) {
+            return Err(SimError::config(
+                scen,
+                "speed_kmh",
+                sc.speed_kmh,
+                "must lie in [0, 600]",
+            ));
+        }
+        if !(sc.pga_gal.is_finite() && (0.0..=3000.0).contains(&sc.pga_gal)) {
+            return Err(SimError::config(
+                scen,
+                "pga_gal",
+                sc.pga_gal,
+                "must lie in [0, 3000]",
+            ));
+        }
+        if let Some(d) = sc.duration_s {
+            if !(d.is_finite() && d > 0.0) {
+                return Err(SimError::config(
+                    scen,
+                    "duration_s",
+                    d,
+                    "must be greater than 0",
+                ));
+            }
+        }
+        let gm = match (&sc.ground, sc.pga_gal > 0.0) {
+            (Some(g), true) => {
+                if g.horizontal.pga_gal() <= 0.0 {
+                    return Err(SimError::config(
+                        scen,
+                        "record",
+                        &g.label,
+                        "the horizontal component is all zero and cannot be scaled",
+                    ));
+                }
+                Some(g.baseline_corrected().scaled_to(sc.pga_gal))
+            }
+            (None, true) => {
+                return Err(SimError::config(
+                    scen,
+                    "pga_gal",
+                    sc.pga_gal,
+                    "a ground motion is needed when pga_gal > 0",
+                ));
+            }
+            _ => None,
+        };
+        let integ = &m.solver.integrator;
+        let dt = integ.dt_s;
+        let sub = integ.bridge_substeps;
+        let speed = sc.speed_kmh / 3.6;
+        let lb = self.bridge.length_m();
+        let ltr = self.train_length_m();
+        let run_in = m.solver.train.run_in_m;
+        let run_out = m.solver.train.run_out_m;
+        let gm_len = gm.as_ref().map_or(0.0, GroundMotion::duration_s);
+        // Timing: front axle at the bridge start at t_entry.
+        let (t_entry, t_start, mut t_end, x_front0) = if speed > 0.0 {
+            let t_entry = match (sc.entry_time_s, &gm) {
+                (Some(t), _) => t,
+                (None, Some(g)) => g.horizontal.peak_time_s() - 0.5 * (lb + ltr) / speed,
+                (None, None) => run_in / speed,
+            };
+            let t_start = t_entry - run_in / speed;
+            (
+                t_entry,
+                t_start,
+                t_entry + (lb + ltr + run_out) / speed,
+                -run_in,
+            )
+        } else {
+            // A standing train, centred on the bridge, for the record's duration.
+            let xf = 0.5 * (lb + ltr);
+            (f64::NAN, 0.0, if gm.is_some() { gm_len } else { 2.0 }, xf)
+        };
+        if let Some(d) = sc.duration_s {
+            t_end = t_end.min(t_start + d);
+        }
+        let n_steps = ((t_end - t_start) / dt).ceil().max(1.0) as usize;
+        let (ag_y, ag_z) = match &gm {
+            Some(g) => g.resampled_m_per_s2(t_start, dt, n_steps + 1),
+            None => (vec![0.0; n_steps + 1], vec![0.0; n_steps + 1]),
+        };
+        let nv = m.solver.train.vehicles;
+        let x_front = |k: usize| x_front0 + speed * dt * k as f64;
+        let x_front_end = x_front(n_steps);
+        // Irregularity over the whole distance any wheel covers.
+        let profile = if m.track.irregularity.spectrum == super::irregularity::Spectrum::None {
+            Profile::smooth()
+        } else {
+            let s0 = x_front0 - ltr - 5.0;
+            Profile::generate(
+                &m.track.irregularity,
+                sc.irregularity_seed,
+                s0,
+                x_front_end + 5.0 - s0,
+                m.track.irregularity.grid_step_m,
+            )
+        };
+        // For a moving train the irregularity fades in over half the run-in (smoothstep in time) and
+        // the indices count from 80 % of the run-in, so the start-up transient is not reported.
+        let (t_ramp, t_count) = if speed > 0.0 {
+            (0.5 * run_in / speed, t_start + 0.8 * run_in / speed)
+        } else {
+            (0.0, t_start)
+        };
+        let irr_scale = |k: usize| {
+            if t_ramp <= 0.0 {
+                return 1.0;
+            }
+            let u = (dt * k as f64 / t_ramp).min(1.0);
+            u * u * (3.0 - 2.0 * u)
+        };
+        let mut offsets = vec![[0.0f64; 4]; nv];
+        for (i, o) in offsets.iter_mut().enumerate() {
+            for (ws, oo) in o.iter_mut().enumerate() {
+                *oo = self.axle_offset_m(i, ws);
+            }
+        }
+
+        // State buffers.
+        let nslots = nv * VEHICLE_SLOTS;
+        let mut xv = vec![0.0; nslots];
+        let mut vv = vec![0.0; nslots];
+        let mut av = vec![0.0; nslots];
+        let mut av_prev = vec![0.0; nslots];
+        let mut force = vec![0.0; VEHICLE_SLOTS];
+        let mut creep = vec![[0.0f64; 2]; nv * 8];
+        let nm = self.bridge.mode_count();
+        let rows = self.bridge.field_rows();
+        let mut q = vec![0.0; nm];
+        let mut qd = vec![0.0; nm];
+        let mut qa = vec![0.0; nm];
+        let mut qa_prev = vec![0.0; nm];
+        let mut fmod = vec![0.0; nm];
+        let mut fd = vec![0.0; rows];
+        let mut fv = vec![0.0; rows];
+        let mut fa = vec![0.0; rows];
+        let mut cur_d = vec![0.0; rows];
+        let mut cur_v = vec![0.0; rows];
+        let mut loads = vec![0.0; rows];
+        let (gam_y, gam_z) = self.bridge.participation();
+        let omega = self.bridge.omega().to_vec();
+        let zeta = self.bridge.damping_ratio();
+        let flexible = nm > 0;
+        let e_track = self.bridge.track_eccentricity_m();
+        let h_rail = self.bridge.rail_height_m();
+        let a0 = self.layout.half_contact_span_m;
+        let r0 = self.layout.wheel_radius_m;
+        let con = &m.track.contact;
+        let creep_up = CreepUpdate::new(con, speed, dt);
+        let long_ratio = con.creep_longitudinal_n / con.creep_lateral_n;
+        let lambda = con.conicity;
+        let g_h = self.hertz_g;
+        let p0 = self.p0_n;
+        let delta_limit = 50.0 * hertz_compression(p0, g_h);
+
+        // Initial state: static equilibrium on the rigid track, shifted onto the statically deflected
+        // deck where wheels stand on the bridge.
+        for i in 0..nv {
+            for b in 0..7 {
+                xv[i * VEHICLE_SLOTS + b * SLOTS + Z] = self.layout.static_z_m[b];
+            }
+        }
+        if flexible {
+            for i in 0..nv {
+                for ws in 0..4 {
+                    if let Some(pt) = self.bridge.locate(x_front(0) - offsets[i][ws]) {
+                        for (side, _) in SIDES {
+                            let e_r = e_track + side * a0;
+                            self.bridge.add_load(&mut loads, &pt, -p0, 0.0, -p0 * e_r);
+                        }
+                    }
+                }
+            }
+            self.bridge.field_to_modal(&loads, &mut fmod);
+            for n in 0..nm {
+                q[n] = fmod[n] / (omega[n] * omega[n]);
+            }
+            loads.iter_mut().for_each(|l| *l = 0.0);
+            self.bridge.modal_to_field(&q, &mut fd);
+            cur_d.copy_from_slice(&fd);
+        }
+        // Place every wheelset on its rails (irregularity and static deck deflection), and the bogies
+        // and car bodies on their wheelsets, so that the run starts close to equilibrium.
+        for i in 0..nv {
+            let base = i * VEHICLE_SLOTS;
+            let mut wz = [0.0f64; 4];
+            let mut wy = [0.0f64; 4];
+            for ws in 0..4 {
+                let xw = x_front(0) - offsets[i][ws];
+                let irr = profile.at(xw).map(|r| r * irr_scale(0));
+                let dm = match self.bridge.locate(xw) {
+                    Some(p) => self.bridge.eval(&fd, &p),
+                    None => Default::default(),
+                };
+                wz[ws] = dm.w + dm.theta_x * e_track + irr[0];
+                wy[ws] = dm.v - dm.theta_x * h_rail + irr[1];
+                let s = base + (FIRST_WHEELSET + ws) * SLOTS;
+                xv[s + Z] += wz[ws];
+                xv[s + Y] = wy[ws];
+                xv[s + ROLL] = (HALF_GAUGE_B_M * irr[2] + dm.theta_x * a0) / a0;
+            }
+            let lt = m.vehicle.half_wheelbase_m;
+            let lcb = m.vehicle.half_bogie_spacing_m;
+            let mut bz = [0.0f64; 2];
+            let mut by = [0.0f64; 2];
+            for b in 0..2 {
+                let (f, r) = (2 * b, 2 * b + 1);
+                bz[b] = 0.5 * (wz[f] + wz[r]);
+                by[b] = 0.5 * (wy[f] + wy[r]);
+                let s = base + (1 + b) * SLOTS;
+                xv[s + Z] += bz[b];
+                xv[s + Y] = by[b];
+                xv[s + PITCH] = -(wz[f] - wz[r]) / (2.0 * lt);
+                xv[s + YAW] = (wy[f] - wy[r]) / (2.0 * lt);
+            }
+            xv[base + Z] += 0.5 * (bz[0] + bz[1]);
+            xv[base + Y] = 0.5 * (by[0] + by[1]);
+            xv[base + PITCH] = -(bz[0] - bz[1]) / (2.0 * lcb);
+            xv[base + YAW] = (by[0] - by[1]) / (2.0 * lcb);
+        }
+
+        // Filters and peaks.
+        let win = ((m.solver.indices.filter_window_s / dt).round() as usize).max(1);
+        let mut q_filt: Vec<MovingMean> = (0..nv * 8).map(|_| MovingMean::new(win)).collect();
+        let mut p_filt: Vec<MovingMean> = (0..nv * 8).map(|_| MovingMean::new(win)).collect();
+        let mut body_filt: Vec<MovingMean> = (0..nv * 4).map(|_| MovingMean::new(win)).collect();
+        let mut peak_qp: Peak<WheelEvent> = Peak::new();
+        let mut peak_q: Peak<WheelEvent> = Peak::new();
+        let mut peak_unload: Peak<WheelEvent> = Peak::new();
+        let mut peak_body: Peak<BodyEvent> = Peak::new();
+        let mut peak_body_v = 0.0f64;
+        let mut peak_defl = Peak::<usize>::new();
+        let mut peak_deck_v = 0.0f64;
+        let mut peak_deck_l = 0.0f64;
+        let mut wheel_lift = false;
+        let every = m.solver.indices.history_every_steps;
+        let mut hist = if sc.record_history {
+            let cap = n_steps / every + 2;
+            let mut h = History::default();
+            h.t_s.reserve(cap);
+            h.ground_lat_gal.reserve(cap);
+            h.ground_vert_gal.reserve(cap);
+            h.max_qp.reserve(cap);
+            h.max_lateral_force_kn.reserve(cap);
+            h.min_wheel_load_kn.reserve(cap);
+            h.max_body_lat_acc_g.reserve(cap);
+            h.max_midspan_deflection_mm.reserve(cap);
+            Some(h)
+        } else {
+            None
+        };
+        let mid_rows: Vec<usize> = (0..self.bridge.span_count())
+            .map(|s| self.bridge.midspan_row(s))
+            .collect();
+        let mut cur_defl = 0.0f64;
+
+        let wall = Instant::now();
+        let psi = integ.psi;
+        let phi = integ.phi;
+        let floor = self.layout.floor_below_body_cg_m;
+        let lc = m.vehicle.half_bogie_spacing_m;
+        // Step k evaluates forces at time t_start + k·dt; k = 0 is the initial state.
+        for k in 0..=n_steps {
+            let t = t_start + dt * k as f64;
+            if k > 0 {
+                zhai_predict(&mut xv, &mut vv, &av, &av_prev, dt, psi, phi, k == 1);
+            }
+            let macro_step = k % sub == 0;
+            if flexible {
+                if macro_step {
+                    if k > 0 {
+                        zhai_predict(
+                            &mut q,
+                            &mut qd,
+                            &qa,
+                            &qa_prev,
+                            dt * sub as f64,
+                            psi,
+                            phi,
+                            k == sub,
+                        );
+                    }
+                    self.bridge.modal_to_field(&q, &mut fd);
+                    self.bridge.modal_to_field(&qd, &mut fv);
+                    cur_d.copy_from_slice(&fd);
+                    cur_v.copy_from_slice(&fv);
+                } else {
+                    let tau = dt * (k % sub) as f64;
+                    for r in 0..rows {
+                        cur_d[r] = fd[r] + tau * (fv[r] + 0.5 * tau * fa[r]);
+                        cur_v[r] = fv[r] + tau * fa[r];
+                    }
+                }
+            }
+            let xf = x_front(k);
+            let ramp = irr_scale(k);
+            let counting = t >= t_count;
+            let agy = ag_y[k];
+            let agz = ag_z[k];
+            let mut step_max_qp = 0.0f64;
+            let mut step_max_q = 0.0f64;
+            let mut step_min_p = f64::INFINITY;
+            let mut step_max_body = 0.0f64;
+            for i in 0..nv {
+                let base = i * VEHICLE_SLOTS;
+                let x = &xv[base..base + VEHICLE_SLOTS];
+                let v = &vv[base..base + VEHICLE_SLOTS];
+                force.iter_mut().for_each(|f| *f = 0.0);
+                self.layout.suspension_forces(x, v, &mut force);
+                for ws in 0..4 {
+                    let s = (FIRST_WHEELSET + ws) * SLOTS;
+                    let xw = xf - offsets[i][ws];
+                    let irr = profile.at(xw).map(|r| r * ramp);
+                    let pt = if flexible {
+                        self.bridge.locate(xw)
+                    } else {
+                        None
+                    };
+                    let (dm, dv) = match &pt {
+                        Some(p) => (self.bridge.eval(&cur_d, p), self.bridge.eval(&cur_v, p)),
+                        None => Default::default(),
+                    };
+                    let y_track = dm.v - dm.theta_x * h_rail + irr[1];
+                    let ydot_rail = dv.v - dv.theta_x * h_rail;
+                    for (si, (side, side_name)) in SIDES.iter().enumerate() {
+                        let side = *side;
+                        let e_r = e_track + side * a0;
+                        let z_rail =
+                            dm.w + dm.theta_x * e_r + irr[0] + side * HALF_GAUGE_B_M * irr[2];
+                        let z_wheel = x[s + Z] + x[s + ROLL] * side * a0;
+                        let delta = z_rail - z_wheel;
+                        let wheel = i * 8 + ws * 2 + si;
+                        if !(delta < delta_limit) {
+                            return Err(SimError::Diverged {
+                                t_s: t,
+                                location: format!(
+                                    "vehicle {}, wheelset {}, {side_name} wheel",
+                                    i + 1,
+                                    ws + 1
+                                ),
+                                what: format!(
+                                    "contact compression {delta:.3e} m (static {:.3e} m)",
+                                    delta_limit / 50.0
+                                ),
+                            });
+                        }
+                        let n = hertz_force(delta, g_h);
+                        let dy = x[s + Y] - (y_track + side * 0.5 * irr[3]);
+                        let f_fl = flange_force(
+                            side,
+                            dy,
+                            con.flange_clearance_m,
+                            con.flange_stiffness_n_per_m,
+                        );
+                        let rate_y = (v[s + Y] - ydot_rail) - speed * x[s + YAW];
+                        let rate_x =
+                            -side * (speed * lambda * (x[s + Y] - y_track) / r0 + a0 * v[s + YAW]);
+                        let fc = creep_up.step(&mut creep[wheel], [rate_x, rate_y], n, long_ratio);
+                        let fy = fc[1] + f_fl;
+                        apply_force(&mut force, s, &[0.0, side * a0, -r0], &[fc[0], fy, n]);
+                        if let Some(p) = &pt {
+                            self.bridge
+                                .add_load(&mut loads, p, -n, -fy, -n * e_r + fy * h_rail);
+                        }
+                        // Indices of this wheel.
+                        let qf = q_filt[wheel].push(fy);
+                        let pf = p_filt[wheel].push(n);
+                        let ev = || WheelEvent {
+                            vehicle: i + 1,
+                            wheelset: ws + 1,
+                            side: side_name,
+                            t_s: t,
+                            x_m: xw,
+                        };
+                        if !counting {
+                            continue;
+                        }
+                        let unload = (p0 - pf) / p0;
+                        peak_unload.offer(unload, ev);
+                        peak_q.offer(qf.abs() / 1000.0, ev);
+                        step_max_q = step_max_q.max(qf.abs());
+                        step_min_p = step_min_p.min(pf);
+                        if pf > 0.05 * p0 {
+                            let qp = qf.abs() / pf;
+                            peak_qp.offer(qp, ev);
+                            step_max_qp = step_max_qp.max(qp);
+                        } else {
+                            wheel_lift = true;
+                        }
+                    }
+                }
+                // Accelerations: M⁻¹F, gravity and the ground-motion inertia load.
+                let a = &mut av_prev[base..base + VEHICLE_SLOTS];
+                let mut finite = true;
+                for j in 0..VEHICLE_SLOTS {
+                    let mut acc = force[j] * self.layout.inv_mass[j];
+                    let slot = j % SLOTS;
+                    if slot == Y {
+                        acc -= agy;
+                    } else if slot == Z {
+                        acc -= GRAVITY_M_PER_S2 + agz;
+                    }
+                    finite &= acc.is_finite();
+                    a[j] = acc;
+                }
+                if !finite || x.iter().any(|d| d.abs() > 1.0) {
+                    return Err(SimError::Diverged {
+                        t_s: t,
+                        location: format!("vehicle {}", i + 1),
+                        what: "non-finite acceleration or displacement beyond 1 m / 1 rad".into(),
+                    });
+                }
+                // Car-body floor accelerations above the bogie centres (absolute).
+                for (pi, (rx, name)) in [(lc, "front"), (-lc, "rear")].iter().enumerate() {
+                    let ay = a[Y] + a[YAW] * rx + a[ROLL] * floor + agy;
+                    let az = a[Z] - a[PITCH] * rx + agz;
+                    let fy = body_filt[i * 4 + pi].push(ay).abs() / GRAVITY_M_PER_S2;
+                    let fz = body_filt[i * 4 + 2 + pi].push(az).abs() / GRAVITY_M_PER_S2;
+                    if !counting {
+                        continue;
+                    }
+                    peak_body.offer(fy, || BodyEvent {
+                        vehicle: i + 1,
+                        point: name,
+                        t_s: t,
+                    });
+                    peak_body_v = peak_body_v.max(fz);
+                    step_max_body = step_max_body.max(fy);
+                }
+            }
+            // The new accelerations were written into `av_prev`; rotate the buffers.
+            std::mem::swap(&mut av, &mut av_prev);
+            if flexible && macro_step {
+                let scale = if k == 0 { 1.0 } else { 1.0 / sub as f64 };
+                loads.iter_mut().for_each(|l| *l *= scale);
+                self.bridge.field_to_modal(&loads, &mut fmod);
+                loads.iter_mut().for_each(|l| *l = 0.0);
+                std::mem::swap(&mut qa, &mut qa_prev);
+                for n in 0..nm {
+                    qa[n] = fmod[n]
+                        - 2.0 * zeta * omega[n] * qd[n]
+                        - omega[n] * omega[n] * q[n]
+                        - gam_y[n] * agy
+                        - gam_z[n] * agz;
+                    if !qa[n].is_finite() {
+                        return Err(SimError::Diverged {
+                            t_s: t,
+                            location: format!(
+                                "bridge mode {} ({:.2} Hz)",
+                                n + 1,
+                                omega[n] / (2.0 * std::f64::consts::PI)
+                            ),
+                            what: "non-finite modal acceleration".into(),
+                        });
+                    }
+                }
+                if k == 0 {
+                    qa_prev.copy_from_slice(&qa);
+                }
+                self.bridge.modal_to_field(&qa, &mut fa);
+                cur_defl = 0.0;
+                for (s, &r) in mid_rows.iter().enumerate() {
+                    let w = -fd[r];
+                    cur_defl = cur_defl.max(w);
+                    peak_defl.offer(w * 1000.0, || s + 1);
+                    peak_deck_v = peak_deck_v.max((fa[r] + agz).abs());
+                    peak_deck_l = peak_deck_l.max((fa[r + 2] + agy).abs());
+                }
+            }
+            if let Some(h) = hist.as_mut() {
+                if k % every == 0 {
+                    h.t_s.push(t);
+                    h.ground_lat_gal.push(agy / GAL_IN_M_PER_S2);
+                    h.ground_vert_gal.push(agz / GAL_IN_M_PER_S2);
+                    h.max_qp.push(step_max_qp);
+                    h.max_lateral_force_kn.push(step_max_q / 1000.0);
+                    h.min_wheel_load_kn.push(step_min_p / 1000.0);
+                    h.max_body_lat_acc_g.push(step_max_body);
+                    h.max_midspan_deflection_mm.push(cur_defl * 1000.0);
+                }
+            }
+        }
+        let wall_s = wall.elapsed().as_secs_f64();
+        let _ = rows;
+        Ok(RunResult {
+            max_qp: peak_qp.value,
+            max_qp_at: peak_qp.at,
+            max_lateral_force_kn: peak_q.value,
+            max_lateral_force_at: peak_q.at,
+            max_body_lat_acc_g: peak_body.value,
+            max_body_lat_acc_at: peak_body.at,
+            max_body_vert_acc_g: peak_body_v,
+            max_unloading_ratio: peak_unload.value,
+            max_unloading_at: peak_unload.at,
+            wheel_lift,
+            max_midspan_deflection_mm: peak_defl.value,
+            max_midspan_deflection_span: peak_defl.at.unwrap_or(0),
+            max_deck_vert_acc_m_s2: peak_deck_v,
+            max_deck_lat_acc_m_s2: peak_deck_l,
+            static_wheel_load_kn: p0 / 1000.0,
+            steps: n_steps as u64,
+            dt_s: dt,
+            t_start_s: t_start,
+            t_end_s: t_start + dt * n_steps as f64,
+            entry_time_s: t_entry,
+            bridge_modes: nm,
+            wall_s,
+            history: hist,
+        })
+    }
+}

@@ -1,0 +1,180 @@
+//! Time integration: Zhai's explicit two-step method (the coupled run) and Newmark-β average
+//! acceleration (linear reference solutions), plus the solver settings of `simulation.toml`.
+//!
+//! Zhai, W. (1996), "Two simple fast integration methods for large-scale dynamic problems in
+//! engineering", IJNME 39, 4199–4214 (model.md §7.2):
+//! X₊ = X + VΔt + (½+ψ)AΔt² − ψA₋Δt², V₊ = V + (1+φ)AΔt − φA₋Δt; the first step uses ψ = φ = 0.
+//! With ψ = φ = ½ it is stable for ωΔt < 2 (undamped) and cΔt/m < 1 (viscous), measured in
+//! `tests/sim_integrator.rs`.
+
+use serde::{Deserialize, Serialize};
+
+use super::SimError;
+use super::config::{in_range, positive};
+
+/// Integration settings (`[integrator]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IntegratorParams {
+    /// Time step of the vehicle and contact equations, s.
+    pub dt_s: f64,
+    /// The bridge modal equations advance once every this many steps (multi-rate; 1 = every step).
+    pub bridge_substeps: usize,
+    /// Zhai's ψ.
+    pub psi: f64,
+    /// Zhai's φ.
+    pub phi: f64,
+}
+
+/// Train placement (`[train]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainParams {
+    /// Number of vehicles.
+    pub vehicles: usize,
+    /// Distance the front axle runs on the approach embankment before the bridge, m.
+    pub run_in_m: f64,
+    /// Distance the rear axle runs past the bridge end before the run stops, m.
+    pub run_out_m: f64,
+}
+
+/// Index filtering and output (`[indices]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IndexParams {
+    /// Moving-mean window applied to Q, P and car-body acceleration before the maxima are taken, s
+    /// (the short-duration filtering of model.md §3.4: RTRI checks Q/P over ≈15–50 ms).
+    pub filter_window_s: f64,
+    /// Time histories keep one sample every this many steps.
+    pub history_every_steps: usize,
+}
+
+/// The content of `simulation.toml`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SolverParams {
+    /// Integrator.
+    pub integrator: IntegratorParams,
+    /// Train.
+    pub train: TrainParams,
+    /// Indices.
+    pub indices: IndexParams,
+}
+
+impl SolverParams {
+    /// Checks the settings (the stability of the step is checked against the model in
+    /// [`super::engine::check_time_step`]).
+    pub fn validate(&self, file: &str) -> Result<(), SimError> {
+        positive(file, "integrator.dt_s", self.integrator.dt_s)?;
+        in_range(
+            file,
+            "integrator.bridge_substeps",
+            self.integrator.bridge_substeps as f64,
+            1.0,
+            100.0,
+        )?;
+        in_range(file, "integrator.psi", self.integrator.psi, 0.0, 1.0)?;
+        in_range(file, "integrator.phi", self.integrator.phi, 0.0, 1.0)?;
+        in_range(
+            file,
+            "train.vehicles",
+            self.train.vehicles as f64,
+            1.0,
+            32.0,
+        )?;
+        in_range(file, "train.run_in_m", self.train.run_in_m, 0.0, 10_000.0)?;
+        in_range(file, "train.run_out_m", self.train.run_out_m, 0.0, 10_000.0)?;
+        positive(
+            file,
+            "indices.filter_window_s",
+            self.indices.filter_window_s,
+        )?;
+        in_range(
+            file,
+            "indices.history_every_steps",
+            self.indices.history_every_steps as f64,
+            1.0,
+            1e6,
+        )?;
+        Ok(())
+    }
+}
+
+/// Zhai's predictor for one state vector: advances `x` and `v` in place from the accelerations `a`
+/// (this step) and `a_prev` (last step). With `first` the A₋ terms are dropped (ψ = φ = 0).
+#[inline]
+pub fn zhai_predict(
+    x: &mut [f64],
+    v: &mut [f64],
+    a: &[f64],
+    a_prev: &[f64],
+    dt: f64,
+    psi: f64,
+    phi: f64,
+    first: bool,
+) {
+    let (psi, phi) = if first { (0.0, 0.0) } else { (psi, phi) };
+    let c1 = (0.5 + psi) * dt * dt;
+    let c2 = psi * dt * dt;
+    let c3 = (1.0 + phi) * dt;
+    let c4 = phi * dt;
+    for i in 0..x.len() {
+        x[i] += v[i] * dt + c1 * a[i] - c2 * a_prev[i];
+        v[i] += c3 * a[i] - c4 * a_prev[i];
+    }
+}
+
+/// Newmark-β constants for average acceleration (β = ¼, γ = ½), model.md §7.1.
+#[derive(Debug, Clone, Copy)]
+pub struct Newmark {
+    /// β.
+    pub beta: f64,
+    /// γ.
+    pub gamma: f64,
+    /// Δt, s.
+    pub dt: f64,
+}
+
+impl Newmark {
+    /// Average acceleration with step `dt`.
+    pub fn average_acceleration(dt: f64) -> Newmark {
+        Newmark {
+            beta: 0.25,
+            gamma: 0.5,
+            dt,
+        }
+    }
+
+    /// a0 = 1/(βΔt²).
+    pub fn a0(&self) -> f64 {
+        1.0 / (self.beta * self.dt * self.dt)
+    }
+
+    /// a1 = γ/(βΔt).
+    pub fn a1(&self) -> f64 {
+        self.gamma / (self.beta * self.dt)
+    }
+
+    /// One step of a linear SDOF m ẍ + c ẋ + k x = f: returns (x, v, a) at the next time, given the
+    /// current state and the load at the next time.
+    pub fn sdof_step(
+        &self,
+        m: f64,
+        c: f64,
+        k: f64,
+        x: f64,
+        v: f64,
+        a: f64,
+        f_next: f64,
+    ) -> (f64, f64, f64) {
+        let (b, g, dt) = (self.beta, self.gamma, self.dt);
+        let k_eff = k + self.a0() * m + self.a1() * c;
+        let rhs = f_next
+            + m * (self.a0() * x + v / (b * dt) + (1.0 / (2.0 * b) - 1.0) * a)
+            + c * (self.a1() * x + (g / b - 1.0) * v + dt * (g / (2.0 * b) - 1.0) * a);
+        let xn = rhs / k_eff;
+        let an = self.a0() * (xn - x) - v / (b * dt) - (1.0 / (2.0 * b) - 1.0) * a;
+        let vn = v + dt * ((1.0 - g) * a + g * an);
+        (xn, vn, an)
+    }
+}
