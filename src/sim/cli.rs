@@ -248,6 +248,7 @@ pub fn run(args: &SimulateArgs, out: &mut dyn Write) -> Result<(), SimError> {
                     "max_unloading_at": res.max_unloading_at,
                     "max_body_vert_acc_g": res.max_body_vert_acc_g,
                     "wheel_lift": res.wheel_lift,
+                    "max_wheel_rail_lateral_mm": res.max_wheel_rail_lateral_mm,
                     "max_midspan_deflection_span": res.max_midspan_deflection_span,
                     "max_deck_vert_acc_m_s2": res.max_deck_vert_acc_m_s2,
                     "max_deck_lat_acc_m_s2": res.max_deck_lat_acc_m_s2,

@@ -43,6 +43,8 @@ pub struct ContactParams {
     pub flange_clearance_m: f64,
     /// Flange (and rail lateral) contact stiffness, N/m.
     pub flange_stiffness_n_per_m: f64,
+    /// Lateral gravitational stiffness of a wheelset at the static load, N/m (scaled with the load).
+    pub gravitational_stiffness_n_per_m: f64,
 }
 
 impl ContactParams {
@@ -196,6 +198,7 @@ mod tests {
             tangential_stiffness_n_per_m: 3.0e8,
             flange_clearance_m: 0.008,
             flange_stiffness_n_per_m: 1.5e7,
+            gravitational_stiffness_n_per_m: 5e5,
         }
     }
 

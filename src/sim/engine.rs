@@ -111,6 +111,9 @@ pub struct RunResult {
     pub max_unloading_at: Option<WheelEvent>,
     /// Whether any wheel's filtered load fell below 5 % of static (Q/P is not evaluated there).
     pub wheel_lift: bool,
+    /// Largest lateral displacement of a wheelset relative to the track centre line, mm (flange
+    /// contact begins at the flange clearance).
+    pub max_wheel_rail_lateral_mm: f64,
     /// Largest downward midspan deflection relative to the ground, mm.
     pub max_midspan_deflection_mm: f64,
     /// The span (1-based) where it occurred.
@@ -469,6 +472,7 @@ impl Simulator {
         let creep_up = CreepUpdate::new(con, speed, dt);
         let long_ratio = con.creep_longitudinal_n / con.creep_lateral_n;
         let lambda = con.conicity;
+        let k_grav = con.gravitational_stiffness_n_per_m;
         let g_h = self.hertz_g;
         let p0 = self.p0_n;
         let delta_limit = 50.0 * hertz_compression(p0, g_h);
@@ -553,6 +557,7 @@ impl Simulator {
         let mut peak_deck_v = 0.0f64;
         let mut peak_deck_l = 0.0f64;
         let mut wheel_lift = false;
+        let mut max_rel_lat = 0.0f64;
         let every = m.solver.indices.history_every_steps;
         let mut hist = if sc.record_history {
             let cap = n_steps / every + 2;
@@ -641,6 +646,9 @@ impl Simulator {
                         None => Default::default(),
                     };
                     let y_track = dm.v - dm.theta_x * h_rail + irr[1];
+                    if counting {
+                        max_rel_lat = max_rel_lat.max((x[s + Y] - y_track).abs());
+                    }
                     let ydot_rail = dv.v - dv.theta_x * h_rail;
                     for (si, (side, side_name)) in SIDES.iter().enumerate() {
                         let side = *side;
@@ -676,7 +684,10 @@ impl Simulator {
                         let rate_x =
                             -side * (speed * lambda * (x[s + Y] - y_track) / r0 + a0 * v[s + YAW]);
                         let fc = creep_up.step(&mut creep[wheel], [rate_x, rate_y], n, long_ratio);
-                        let fy = fc[1] + f_fl;
+                        // Gravitational stiffness: the lateral resultant of the normal forces on the
+                        // profiled treads, lumped and proportional to this wheel's share of the load.
+                        let f_grav = -0.5 * k_grav * (n / p0) * (x[s + Y] - y_track);
+                        let fy = fc[1] + f_fl + f_grav;
                         apply_force(&mut force, s, &[0.0, side * a0, -r0], &[fc[0], fy, n]);
                         if let Some(p) = &pt {
                             self.bridge
@@ -813,6 +824,7 @@ impl Simulator {
             max_unloading_ratio: peak_unload.value,
             max_unloading_at: peak_unload.at,
             wheel_lift,
+            max_wheel_rail_lateral_mm: max_rel_lat * 1000.0,
             max_midspan_deflection_mm: peak_defl.value,
             max_midspan_deflection_span: peak_defl.at.unwrap_or(0),
             max_deck_vert_acc_m_s2: peak_deck_v,

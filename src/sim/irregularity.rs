@@ -225,13 +225,14 @@ impl Profile {
     #[inline]
     pub fn at(&self, s_m: f64) -> [f64; 4] {
         let u = (s_m - self.s0_m) / self.step_m;
-        let last = self.data.len() - 3;
+        // Interior points i with i-1 and i+2 in range: 1 ..= len-3.
+        let hi = self.data.len() - 3;
         let (i, t) = if u <= 1.0 {
             (1, 0.0)
-        } else if u >= last as f64 {
-            (last - 1, 1.0)
+        } else if u >= (hi + 1) as f64 {
+            (hi, 1.0)
         } else {
-            let i = u.floor() as usize;
+            let i = (u.floor() as usize).clamp(1, hi);
             (i, u - i as f64)
         };
         let (p0, p1, p2, p3) = (
@@ -248,7 +249,7 @@ impl Profile {
                 * (2.0 * p1[c]
                     + (p2[c] - p0[c]) * t
                     + (2.0 * p0[c] - 5.0 * p1[c] + 4.0 * p2[c] - p3[c]) * t2
-                    + (3.0 * p1[c] - 3.0 * p0[c] + p3[c] - p2[c]) * t3);
+                    + (3.0 * p1[c] - p0[c] - 3.0 * p2[c] + p3[c]) * t3);
         }
         out
     }
