@@ -60,6 +60,8 @@ enum Command {
         #[command(flatten)]
         config: ConfigArg,
     },
+    /// Simulate the train–track–bridge system (bridge modes, one run, track irregularity).
+    Simulate(railquake::sim::cli::SimulateArgs),
     /// Validate a config and print what it resolves to, with the EAT(V) table in use.
     CheckConfig {
         #[command(flatten)]
@@ -164,6 +166,13 @@ fn real_main(cli: Cli) -> Result<(), Failure> {
                 .context("sending reset")?;
             println!("reset sent to {}/reset", cfg.iceoryx2.service_prefix);
             Ok(())
+        }
+        Command::Simulate(args) => {
+            let mut out = std::io::stdout().lock();
+            railquake::sim::cli::run(&args, &mut out).map_err(|e| Failure {
+                code: u8::try_from(e.exit_code()).unwrap_or(1),
+                error: e.into(),
+            })
         }
         Command::CheckConfig { config, json } => {
             let cfg = load_config(&config)?;
