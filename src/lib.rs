@@ -9,6 +9,7 @@ pub mod config;
 pub mod demo;
 pub mod eat;
 pub mod io;
+pub mod replay;
 pub mod service;
 pub mod sim;
 pub mod types;

@@ -55,6 +55,8 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Play a recorded quake onto CAN or iceoryx2 (or an MCAP episode offline into the engine).
+    Replay(railquake::replay::ReplayArgs),
     /// Send an operator reset to a running daemon (releases alarms that have been quiet long enough).
     Reset {
         #[command(flatten)]
@@ -157,6 +159,18 @@ fn real_main(cli: Cli) -> Result<(), Failure> {
                     error: anyhow::anyhow!("the demo quake raised no brake alarm"),
                 }),
                 Err(railquake::demo::DemoError::Usage(m)) => Err(usage(anyhow::anyhow!(m))),
+                Err(e) => Err(e.into()),
+            }
+        }
+        Command::Replay(args) => {
+            let mut out = std::io::stdout().lock();
+            match railquake::replay::run(&args, &mut out) {
+                Ok(_) => Ok(()),
+                Err(
+                    e @ (railquake::replay::ReplayError::Usage(_)
+                    | railquake::replay::ReplayError::Source(_)
+                    | railquake::replay::ReplayError::Candump { .. }),
+                ) => Err(usage(e)),
                 Err(e) => Err(e.into()),
             }
         }
