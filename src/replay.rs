@@ -145,7 +145,7 @@ enum Item {
 
 /// The sink: CAN or iceoryx2.
 enum Target {
-    Can(CanOutput, CanCodec),
+    Can(Box<(CanOutput, CanCodec)>),
     Ice(Box<Client>),
 }
 
@@ -311,7 +311,7 @@ pub fn run(args: &ReplayArgs, out: &mut dyn Write) -> Result<ReplaySummary, Repl
             })
             .unwrap_or_else(CanIdMap::default);
         let codec = || CanCodec::new(ids.clone()).map_err(|e| ReplayError::Usage(e.to_string()));
-        Target::Can(CanOutput::open(iface, codec()?)?, codec()?)
+        Target::Can(Box::new((CanOutput::open(iface, codec()?)?, codec()?)))
     } else if args.to == "iceoryx2" {
         Target::Ice(Box::new(Client::connect(
             "railquake-replay",
@@ -367,8 +367,8 @@ pub fn run(args: &ReplayArgs, out: &mut dyn Write) -> Result<ReplaySummary, Repl
                     };
                     summary.samples += 1;
                     match target {
-                        Target::Can(out, codec) => match codec.encode_accel(&sample) {
-                            Ok(f) => out.send(f).is_ok(),
+                        Target::Can(can) => match can.1.encode_accel(&sample) {
+                            Ok(f) => can.0.send(f).is_ok(),
                             Err(_) => false,
                         },
                         Target::Ice(c) => c.accel.send(payload::AccelSample::from(sample)).is_ok(),
@@ -385,16 +385,16 @@ pub fn run(args: &ReplayArgs, out: &mut dyn Write) -> Result<ReplaySummary, Repl
                     summary.train_reports += 1;
                     train_seq = train_seq.wrapping_add(1);
                     match target {
-                        Target::Can(out, codec) => match codec.encode_train(&report, train_seq) {
-                            Ok(f) => out.send(f).is_ok(),
+                        Target::Can(can) => match can.1.encode_train(&report, train_seq) {
+                            Ok(f) => can.0.send(f).is_ok(),
                             Err(_) => false,
                         },
                         Target::Ice(c) => c.train.send(payload::TrainReport::from(report)).is_ok(),
                     }
                 }
-                (Item::Raw(frame), Target::Can(out, _)) => {
+                (Item::Raw(frame), Target::Can(can)) => {
                     summary.frames += 1;
-                    out.send(frame).is_ok()
+                    can.0.send(frame).is_ok()
                 }
                 (Item::Raw(frame), Target::Ice(c)) => {
                     summary.frames += 1;
