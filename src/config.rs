@@ -186,6 +186,7 @@ pub mod raw {
         pub faulty_after_rejects: i64,
         pub recover_after_good_samples: i64,
         pub max_time_jump_s: f64,
+        pub startup_grace_s: f64,
     }
 
     #[derive(Debug, Deserialize)]
@@ -316,6 +317,9 @@ pub struct HealthConfig {
     pub recover_after_good_samples: u32,
     /// Forward timestamp jump flagged as a clock jump, s.
     pub max_time_jump_s: f64,
+    /// After start, sensors that have not delivered yet do not trigger the fail-safe alarm for this
+    /// long, s.
+    pub startup_grace_s: f64,
 }
 
 /// Episode recording rules.
@@ -948,6 +952,14 @@ impl Validator<'_> {
                 0.0,
                 true,
                 3600.0,
+                "s",
+            )?,
+            startup_grace_s: self.range(
+                &[Key("health"), Key("startup_grace_s")],
+                h.startup_grace_s,
+                0.0,
+                false,
+                600.0,
                 "s",
             )?,
         };

@@ -242,6 +242,9 @@ fn timeline(args: &ReplayArgs) -> Result<(Vec<(f64, Item)>, f64), ReplayError> {
         let n_pre = (args.pre_s / dt_s).round() as usize;
         let n_post = (args.post_s / dt_s).round() as usize;
         let total = n_pre + h_gal.len() + n_post;
+        // A real sensor is never perfectly still: the quiet before and after gets a 0.05 Gal rms
+        // noise floor, so that the daemon's flat-line check does not take it for a stuck sensor.
+        let mut floor = ChaCha8Rng::seed_from_u64(0xF100);
         for i in 0..total {
             let t = i as f64 * dt_s;
             let k = i.checked_sub(n_pre).filter(|k| *k < h_gal.len());
@@ -250,6 +253,11 @@ fn timeline(args: &ReplayArgs) -> Result<(Vec<(f64, Item)>, f64), ReplayError> {
                 a[axis] = h_gal[k];
                 if let Some(v) = &v_gal {
                     a[2] += v[k];
+                }
+            }
+            if k.is_none() {
+                for v in &mut a {
+                    *v += 0.05 * normal(&mut floor);
                 }
             }
             a[2] += 980.665;

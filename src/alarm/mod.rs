@@ -360,6 +360,8 @@ pub struct Engine {
     next_due_ns: TimeNs,
     /// Bit set of inputs whose link is down (input index < 64).
     links_down: u64,
+    /// Until then, sensors that never delivered a sample do not trigger the fail-safe alarm.
+    grace_until_ns: TimeNs,
     counters: Counters,
 }
 
@@ -423,6 +425,7 @@ impl Engine {
             train_overflow_until_ns: 0,
             next_due_ns: 0,
             links_down: 0,
+            grace_until_ns: start_ns.saturating_add(s_to_ns(cfg.health.startup_grace_s)),
             counters: Counters::default(),
             s,
         };
@@ -700,6 +703,9 @@ impl Engine {
                 self.evaluate_slot(i, now, now, 0, None);
             }
         }
+        if self.mode == Mode::Failed {
+            self.fail_safe(now);
+        }
         if self.s.auto_reset {
             self.release_quiet(now, false);
         }
@@ -734,6 +740,9 @@ impl Engine {
                     .saturating_add(self.s.train_stale_ns)
                     .saturating_add(1),
             );
+        }
+        if self.mode == Mode::Failed && now < self.grace_until_ns {
+            due = due.min(self.grace_until_ns);
         }
         // Quiet periods are only extended by inputs, so these are lower bounds too.
         if self.episode.is_some() {
@@ -1109,6 +1118,23 @@ impl Engine {
         id
     }
 
+    /// With no healthy sensor, latches the fail-safe alarm (policy `alarm`) — unless it is start-up
+    /// and some sensor has not delivered its first sample yet; then the tick at the end of
+    /// `health.startup_grace_s` decides.
+    fn fail_safe(&mut self, now: TimeNs) {
+        if self.s.on_all_failed != AllFailedPolicy::Alarm {
+            return;
+        }
+        if now < self.grace_until_ns && !self.sensors.iter().all(SensorState::seen) {
+            return;
+        }
+        for i in 0..self.slots.len() {
+            if self.slots[i].active && !self.slots[i].levels[0].latched {
+                self.raise(i, 0, now, now, 0, 0.0, AlarmCause::AllSensorsFailed);
+            }
+        }
+    }
+
     /// Recounts healthy sensors, derives the effective vote (2oo3 → 1oo2 → 1oo1) and the mode, and
     /// re-evaluates every slot under the new vote.
     fn recompute_mode(&mut self, now: TimeNs) {
@@ -1149,13 +1175,7 @@ impl Engine {
             vote_n: h,
         });
         if mode == Mode::Failed {
-            if self.s.on_all_failed == AllFailedPolicy::Alarm {
-                for i in 0..self.slots.len() {
-                    if self.slots[i].active && !self.slots[i].levels[0].latched {
-                        self.raise(i, 0, now, now, 0, 0.0, AlarmCause::AllSensorsFailed);
-                    }
-                }
-            }
+            self.fail_safe(now);
             // Keep latched alarms active while blind: quiet cannot be observed.
             for s in &mut self.slots {
                 for l in s.levels.iter_mut().filter(|l| l.latched) {

@@ -125,6 +125,8 @@ pub(super) struct SensorState {
     saturated: bool,
     unsynced: bool,
     running_pga_gal: f64,
+    /// At least one sample was accepted since start.
+    seen: bool,
 }
 
 impl SensorState {
@@ -164,7 +166,13 @@ impl SensorState {
             saturated: false,
             unsynced: false,
             running_pga_gal: 0.0,
+            seen: false,
         }
+    }
+
+    /// Whether the sensor has delivered an accepted sample since start.
+    pub fn seen(&self) -> bool {
+        self.seen
     }
 
     pub fn id(&self) -> u32 {
@@ -316,6 +324,7 @@ impl SensorState {
             Metric::ThreeD => magnitude_3d,
         };
         out.accepted = true;
+        self.seen = true;
         out.filtered_gal = f;
         out.horizontal_gal = horizontal;
         out.magnitude_3d_gal = magnitude_3d;

@@ -1,0 +1,202 @@
+//! End to end on real SocketCAN (vcan, inside the VM of tests/vm): `railquake run` on a vcan
+//! interface, `railquake replay` of El Centro 1940 (PEER NGA-West2 RSN6, 180°, ../shared/records)
+//! scaled to 0.1 g, and can-utils' `candump` as the independent reader of the alarm and heartbeat
+//! frames. Run by `tests/vm/run-can-tests`; on a host without CAN these tests fail loudly.
+
+#![allow(clippy::unwrap_used)] // Test code: a panic is a failed test with its line.
+
+mod common;
+mod vmsupport;
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use railquake::io::ice::Client;
+use vmsupport::{Candump, Vcan, writer};
+
+const EL_CENTRO: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../shared/records/elcentro_1940/RSN6_IMPVALL.I_I-ELC180-hor1.AT2"
+);
+
+/// A config on `iface`: CAN input and output, the given sensors and vote.
+fn vcan_config(dir: &Path, prefix: &str, iface: &str, sensors: &[u32], k: u32) -> PathBuf {
+    let mut text = common::config_text(prefix, &[]);
+    let start = text.find("[[sensor]]").unwrap();
+    let end = text.find("[health]").unwrap();
+    let sensor_tables: String = sensors
+        .iter()
+        .map(|id| format!("[[sensor]]\nid = {id}\nname = \"s{id}\"\nrate_hz = 100.0\n\n"))
+        .collect();
+    text.replace_range(start..end, &sensor_tables);
+    text = text.replacen("k = 2", &format!("k = {k}"), 1);
+    text = text.replacen(
+        "[[input]]\nkind = \"iceoryx2\"",
+        &format!("[[input]]\nkind = \"can\"\niface = \"{iface}\"\n\n[can_output]\niface = \"{iface}\""),
+        1,
+    );
+    let p = dir.join("railquake.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn start_daemon(cfg: &Path, dir: &Path) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_railquake"))
+        .args(["run", "--config"])
+        .arg(cfg)
+        .current_dir(dir)
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap()
+}
+
+fn replay(cfg: &Path, iface: &str, source: &str, sensors: &str, extra: &[&str]) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_railquake"))
+        .args(["replay", source, "--to", &format!("can:{iface}"), "--sensor-id", sensors])
+        .args(["--speedup", "5", "--pre-s", "1", "--post-s", "1", "--config"])
+        .arg(cfg)
+        .args(extra)
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+fn stop(mut child: Child) {
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    let st = child.wait().unwrap();
+    assert!(st.success(), "daemon exit {st}");
+}
+
+/// Frames seen by candump until `until` returns true or `timeout` passes.
+fn watch(dump: &Candump, timeout: Duration, mut until: impl FnMut(&[(u16, Vec<u8>)]) -> bool) -> Vec<(u16, Vec<u8>)> {
+    let mut got = Vec::new();
+    let t0 = Instant::now();
+    while t0.elapsed() < timeout {
+        if let Ok(line) = dump.lines.recv_timeout(Duration::from_millis(100)) {
+            let f = railquake::io::can::parse_candump_line(&line).unwrap();
+            let id = u16::try_from(f.can_id).unwrap();
+            if id != 0x7FF {
+                got.push((id, f.payload().to_vec()));
+            }
+        }
+        if until(&got) {
+            break;
+        }
+    }
+    got
+}
+
+fn i16_at(d: &[u8], byte: usize) -> f64 {
+    f64::from(i16::from_le_bytes([d[byte], d[byte + 1]])) * 0.1
+}
+
+/// (train_id, level, state, pga) of a 0x080 frame.
+fn alarm(d: &[u8]) -> (u32, u8, u8, f64) {
+    (
+        u32::from_le_bytes([d[0], d[1], d[2], d[3]]),
+        d[4],
+        d[5],
+        f64::from(u16::from_le_bytes([d[6], d[7]])) * 0.1,
+    )
+}
+
+fn brake_raised(frames: &[(u16, Vec<u8>)]) -> Option<usize> {
+    frames.iter().position(|(id, d)| *id == 0x080 && alarm(d).1 == 0 && alarm(d).2 == 1 && alarm(d).0 == 7)
+}
+
+#[test]
+#[ignore = "needs vcan: run by tests/vm/run-can-tests inside the VM"]
+fn el_centro_at_0_1_g_gives_the_brake_alarm_frame_after_the_crossing_sample() {
+    let vcan = Vcan::new("rqd0");
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = vcan_config(dir.path(), &common::unique_prefix("vm1"), vcan.name, &[1], 1);
+    let dump = Candump::start(vcan.name, &writer(vcan.name));
+    let daemon = start_daemon(&cfg, dir.path());
+    // The daemon is up when its heartbeat appears on the bus.
+    let hb = watch(&dump, Duration::from_secs(30), |f| f.iter().any(|(id, _)| *id == 0x081));
+    assert!(hb.iter().any(|(id, _)| *id == 0x081), "no heartbeat frame: {hb:?}");
+    let rp = replay(&cfg, vcan.name, EL_CENTRO, "1", &["--scale-to-pga-gal", "98.0665", "--train-kmh", "350", "--train-id", "7"]);
+    let frames = watch(&dump, Duration::from_secs(90), |f| brake_raised(f).is_some());
+    let out = rp.wait_with_output().unwrap();
+    assert!(out.status.success());
+    let at = brake_raised(&frames).unwrap_or_else(|| panic!("no brake alarm frame among {} frames", frames.len()));
+    let (_, _, _, pga) = alarm(&frames[at].1);
+    assert!((36.0..=98.2).contains(&pga), "alarm pga {pga}");
+    // The alarm follows a sample of sensor 1 (0x201) whose horizontal acceleration reached
+    // EAT(350 km/h) = 36 Gal (allowing 10 % for the daemon's causal filters).
+    let crossing = frames[..at].iter().position(|(id, d)| {
+        *id == 0x201 && (i16_at(d, 0).powi(2) + i16_at(d, 2).powi(2)).sqrt() >= 0.9 * 36.0
+    });
+    assert!(crossing.is_some(), "no sample above EAT before the alarm frame");
+    // Heartbeats keep coming during the replay (≥ 1 per second of it).
+    let beats = frames.iter().filter(|(id, _)| *id == 0x081).count();
+    assert!(beats >= 2, "{beats} heartbeats");
+    stop(daemon);
+}
+
+#[test]
+#[ignore = "needs vcan: run by tests/vm/run-can-tests inside the VM"]
+fn interface_down_mid_run_degrades_and_recovers_without_a_crash() {
+    let vcan = Vcan::new("rqd1");
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = common::unique_prefix("vm2");
+    let cfg = vcan_config(dir.path(), &prefix, vcan.name, &[1], 1);
+    let status = Client::connect("rqtest-vm-status", &prefix).unwrap();
+    let daemon = start_daemon(&cfg, dir.path());
+    let noise = replay(&cfg, vcan.name, "noise:0.5", "1", &["--loop"]);
+    let mode_within = |want: u32, secs: u64| {
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_secs(secs) {
+            status.status.wait(Duration::from_millis(100));
+            while let Some(s) = status.status.receive().unwrap() {
+                if s.mode == want {
+                    return Some(s);
+                }
+            }
+        }
+        None
+    };
+    assert!(mode_within(0, 30).is_some(), "never normal with noise flowing");
+    vcan.set("down");
+    let degraded = mode_within(2, 20).or_else(|| mode_within(1, 5));
+    let s = degraded.expect("no degraded/failed mode after the interface went down");
+    assert!(s.input_faults >= 1, "link loss not counted: {s:?}");
+    vcan.set("up");
+    assert!(mode_within(0, 30).is_some(), "no recovery to normal after the interface came back");
+    let mut noise = noise;
+    let _ = noise.kill();
+    let _ = noise.wait();
+    stop(daemon);
+}
+
+#[test]
+#[ignore = "needs vcan: run by tests/vm/run-can-tests inside the VM"]
+fn two_out_of_three_with_one_sensor_replaying_noise() {
+    let vcan = Vcan::new("rqd2");
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = vcan_config(dir.path(), &common::unique_prefix("vm3"), vcan.name, &[1, 2, 3], 2);
+    let dump = Candump::start(vcan.name, &writer(vcan.name));
+    let daemon = start_daemon(&cfg, dir.path());
+    watch(&dump, Duration::from_secs(30), |f| f.iter().any(|(id, _)| *id == 0x081));
+    // El Centro on sensor 1 only, noise on 2 and 3: one vote of two, no brake alarm.
+    let quake = replay(&cfg, vcan.name, EL_CENTRO, "1", &["--scale-to-pga-gal", "98.0665", "--train-kmh", "350", "--train-id", "7"]);
+    let n1 = replay(&cfg, vcan.name, "noise:0.5", "2,3", &["--loop"]);
+    let out = quake.wait_with_output().unwrap();
+    assert!(out.status.success());
+    let frames = watch(&dump, Duration::from_secs(2), |_| false);
+    assert!(brake_raised(&frames).is_none(), "1 of 3 sensors must not raise a 2oo3 brake alarm");
+    let mut n1 = n1;
+    let _ = n1.kill();
+    let _ = n1.wait();
+    // El Centro on sensors 1 and 2, noise on 3: two votes, brake alarm.
+    let quake = replay(&cfg, vcan.name, EL_CENTRO, "1,2", &["--scale-to-pga-gal", "98.0665", "--train-kmh", "350", "--train-id", "7"]);
+    let n2 = replay(&cfg, vcan.name, "noise:0.5", "3", &["--loop"]);
+    let frames = watch(&dump, Duration::from_secs(90), |f| brake_raised(f).is_some());
+    assert!(brake_raised(&frames).is_some(), "2 of 3 sensors must raise the brake alarm");
+    let _ = quake.wait_with_output();
+    let mut n2 = n2;
+    let _ = n2.kill();
+    let _ = n2.wait();
+    stop(daemon);
+}
