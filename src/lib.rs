@@ -10,6 +10,7 @@ pub mod demo;
 pub mod eat;
 pub mod io;
 pub mod record;
+pub mod replay;
 pub mod service;
 pub mod sim;
 pub mod types;

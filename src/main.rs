@@ -55,26 +55,20 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Play a recorded quake onto CAN or iceoryx2 (or an MCAP episode offline into the engine).
+    Replay(railquake::replay::ReplayArgs),
+    // --- record (issue 5): MCAP episodes ---
+    /// Summarise MCAP episode files (time range, sensors, trains, PGA, alarms with latency, gaps),
+    /// and optionally plot them and export their channels as CSV.
+    Inspect(railquake::record::cli::InspectArgs),
+    // --- end record ---
     /// Send an operator reset to a running daemon (releases alarms that have been quiet long enough).
     Reset {
         #[command(flatten)]
         config: ConfigArg,
     },
-    // --- record (issue 5): MCAP episodes ---
-    /// Summarise MCAP episode files (time range, sensors, trains, PGA, alarms with latency, gaps),
-    /// and optionally plot them and export their channels as CSV.
-    Inspect(railquake::record::cli::InspectArgs),
-    /// Replay a recorded episode. `--offline FILE`: straight into a fresh engine built from the
-    /// recorded config, printing its decisions and comparing them with the recorded alarms.
-    Replay {
-        /// The episode file to replay into the engine.
-        #[arg(long, value_name = "FILE")]
-        offline: PathBuf,
-        /// Print the report as JSON.
-        #[arg(long)]
-        json: bool,
-    },
-    // --- end record ---
+    /// Simulate the train–track–bridge system (bridge modes, one run, track irregularity).
+    Simulate(railquake::sim::cli::SimulateArgs),
     /// Validate a config and print what it resolves to, with the EAT(V) table in use.
     CheckConfig {
         #[command(flatten)]
@@ -173,13 +167,6 @@ fn real_main(cli: Cli) -> Result<(), Failure> {
                 Err(e) => Err(e.into()),
             }
         }
-        Command::Reset { config } => {
-            let cfg = load_config(&config)?;
-            railquake::service::send_reset(&cfg.iceoryx2.service_prefix)
-                .context("sending reset")?;
-            println!("reset sent to {}/reset", cfg.iceoryx2.service_prefix);
-            Ok(())
-        }
         // --- record (issue 5) ---
         Command::Inspect(args) => {
             let mut out = std::io::stdout().lock();
@@ -189,9 +176,10 @@ fn real_main(cli: Cli) -> Result<(), Failure> {
                 Err(e) => Err(e.into()),
             }
         }
-        Command::Replay { offline, json } => {
+        Command::Replay(args) if args.offline => {
             let mut out = std::io::stdout().lock();
-            let report = railquake::record::replay::offline(&offline, &mut out, json)?;
+            let file = std::path::Path::new(&args.source);
+            let report = railquake::record::replay::offline(file, &mut out, args.json)?;
             if report.raises_identical {
                 Ok(())
             } else {
@@ -203,6 +191,32 @@ fn real_main(cli: Cli) -> Result<(), Failure> {
             }
         }
         // --- end record ---
+        Command::Replay(args) => {
+            let mut out = std::io::stdout().lock();
+            match railquake::replay::run(&args, &mut out) {
+                Ok(_) => Ok(()),
+                Err(
+                    e @ (railquake::replay::ReplayError::Usage(_)
+                    | railquake::replay::ReplayError::Source(_)
+                    | railquake::replay::ReplayError::Candump { .. }),
+                ) => Err(usage(e)),
+                Err(e) => Err(e.into()),
+            }
+        }
+        Command::Reset { config } => {
+            let cfg = load_config(&config)?;
+            railquake::service::send_reset(&cfg.iceoryx2.service_prefix)
+                .context("sending reset")?;
+            println!("reset sent to {}/reset", cfg.iceoryx2.service_prefix);
+            Ok(())
+        }
+        Command::Simulate(args) => {
+            let mut out = std::io::stdout().lock();
+            railquake::sim::cli::run(&args, &mut out).map_err(|e| Failure {
+                code: u8::try_from(e.exit_code()).unwrap_or(1),
+                error: e.into(),
+            })
+        }
         Command::CheckConfig { config, json } => {
             let cfg = load_config(&config)?;
             if json {

@@ -144,6 +144,15 @@ pub enum RecordMsg {
         /// The action.
         action: Action,
     },
+    /// An input adapter's fault was fed to the engine (`/input_fault`; replay needs it).
+    InputFault {
+        /// Receive time, ns.
+        rx_ns: TimeNs,
+        /// The input's index in the config's `[[input]]` list.
+        input: u32,
+        /// The fault.
+        fault: crate::alarm::InputFault,
+    },
     /// An operator reset was fed to the engine at `rx_ns` (`/reset`; replay needs it).
     Reset {
         /// Receive time, ns.
@@ -162,6 +171,7 @@ impl RecordMsg {
             RecordMsg::Sample { rx_ns, .. }
             | RecordMsg::Train { rx_ns, .. }
             | RecordMsg::Action { rx_ns, .. }
+            | RecordMsg::InputFault { rx_ns, .. }
             | RecordMsg::Reset { rx_ns } => Some(*rx_ns),
             RecordMsg::Status(s) => Some(s.t_ns),
             RecordMsg::Shutdown => None,

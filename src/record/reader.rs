@@ -11,7 +11,8 @@ use mcap::records::{Metadata, Record};
 
 use super::RecordError;
 use super::schema::{
-    AccelMsg, AlarmMsg, ChannelKind, EpisodeMsg, GapMsg, PgaMsg, ResetMsg, ThresholdMsg, TrainMsg,
+    AccelMsg, AlarmMsg, ChannelKind, EpisodeMsg, GapMsg, InputFaultMsg, PgaMsg, ResetMsg,
+    ThresholdMsg, TrainMsg,
 };
 
 /// The raw content of a file: metadata records, messages, and why the scan stopped early.
@@ -96,6 +97,8 @@ pub enum Decoded {
     Episode(EpisodeMsg),
     /// `/reset`.
     Reset(ResetMsg),
+    /// `/input_fault`.
+    InputFault(InputFaultMsg),
     /// `/health` (a tagged engine action).
     Health(serde_json::Value),
     /// `/status`.
@@ -117,6 +120,7 @@ impl Recorded {
             Some((ChannelKind::Gap, _)) => Decoded::Gap(serde_json::from_slice(d)?),
             Some((ChannelKind::Episode, _)) => Decoded::Episode(serde_json::from_slice(d)?),
             Some((ChannelKind::Reset, _)) => Decoded::Reset(serde_json::from_slice(d)?),
+            Some((ChannelKind::InputFault, _)) => Decoded::InputFault(serde_json::from_slice(d)?),
             Some((ChannelKind::Health, _)) => Decoded::Health(serde_json::from_slice(d)?),
             Some((ChannelKind::Status, _)) => Decoded::Status(serde_json::from_slice(d)?),
             None => Decoded::Other,

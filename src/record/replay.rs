@@ -91,6 +91,8 @@ pub struct ReplayReport {
     pub train_reports: u64,
     /// Operator resets fed.
     pub resets: u64,
+    /// Input faults fed.
+    pub input_faults: u64,
     /// Ticks at the times of recorded time-driven actions, plus the final one.
     pub ticks: u64,
     /// Every action of the replay engine, in order.
@@ -117,6 +119,7 @@ enum Input {
     Sample(AccelSample),
     Train(TrainReport),
     Reset,
+    InputFault(u32, crate::alarm::InputFault),
 }
 
 /// Replays an episode file into a fresh engine and writes the decisions to `out` (text, or the
@@ -166,6 +169,7 @@ pub fn replay_file(path: &Path) -> Result<ReplayReport, RecordError> {
     let mut recorded = Vec::new();
     let mut first_sample_ns = None::<TimeNs>;
     let mut gaps = 0u64;
+    let mut unknown_faults = 0u64;
     for (i, (m, d)) in ep.decoded()?.into_iter().enumerate() {
         let t = m.log_time;
         match d {
@@ -175,6 +179,10 @@ pub fn replay_file(path: &Path) -> Result<ReplayReport, RecordError> {
             }
             Decoded::Train(r) => inputs.push((t, 1, i, Input::Train(TrainReport::from(&r)))),
             Decoded::Reset(_) => inputs.push((t, 1, i, Input::Reset)),
+            Decoded::InputFault(f) => match f.fault() {
+                Some(fault) => inputs.push((t, 1, i, Input::InputFault(f.input, fault))),
+                None => unknown_faults += 1,
+            },
             Decoded::Alarm(a) => {
                 let cause = a.cause.as_str();
                 if cause == "released" || cause == "all_sensors_failed" {
@@ -214,6 +222,7 @@ pub fn replay_file(path: &Path) -> Result<ReplayReport, RecordError> {
     let mut engine = Engine::new(&cfg, engine_start_ns, episode_id);
     let mut decisions = Vec::new();
     let (mut samples, mut trains, mut resets, mut ticks) = (0u64, 0u64, 0u64, 0u64);
+    let mut input_faults = 0u64;
     let mut last_t = engine_start_ns;
     for (t, _, _, input) in &inputs {
         last_t = last_t.max(*t);
@@ -233,6 +242,10 @@ pub fn replay_file(path: &Path) -> Result<ReplayReport, RecordError> {
             Input::Reset => {
                 resets += 1;
                 engine.handle_reset(*t);
+            }
+            Input::InputFault(input, fault) => {
+                input_faults += 1;
+                engine.handle_input_fault(*t, *input, *fault);
             }
         }
         while let Some(a) = engine.poll_action() {
@@ -262,6 +275,11 @@ pub fn replay_file(path: &Path) -> Result<ReplayReport, RecordError> {
         .collect();
 
     let mut mismatches = Vec::new();
+    if unknown_faults > 0 {
+        mismatches.push(format!(
+            "{unknown_faults} input faults of an unknown kind were not replayed"
+        ));
+    }
     let raised = |v: &[AlarmDecision]| -> Vec<AlarmDecision> {
         v.iter()
             .copied()
@@ -317,6 +335,7 @@ pub fn replay_file(path: &Path) -> Result<ReplayReport, RecordError> {
         samples,
         train_reports: trains,
         resets,
+        input_faults,
         ticks,
         decisions,
         recorded_alarms: recorded,

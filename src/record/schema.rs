@@ -8,7 +8,7 @@
 
 use serde::{Deserialize, Deserializer, Serialize};
 
-use crate::alarm::{AlarmCause, SampleOutcome};
+use crate::alarm::{AlarmCause, InputFault, SampleOutcome};
 use crate::types::{AccelSample, AlarmState, BrakeAlarm, TimeNs, TrainReport};
 
 /// Schema encoding of every channel.
@@ -44,6 +44,8 @@ pub const STATUS_TOPIC: &str = "/status";
 pub const EPISODE_TOPIC: &str = "/episode";
 /// Operator resets (an engine input, needed for replay).
 pub const RESET_TOPIC: &str = "/reset";
+/// Faults of input adapters (CAN bad frames, bus errors, overflows, link changes; an engine input).
+pub const INPUT_FAULT_TOPIC: &str = "/input_fault";
 
 /// Metadata record with the software version, hashes and replay settings.
 pub const META_RAILQUAKE: &str = "railquake";
@@ -312,6 +314,57 @@ pub struct EpisodeMsg {
     pub metric_gal: f64,
 }
 
+/// `/input_fault`: an input adapter's fault reached the engine.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InputFaultMsg {
+    /// When (receive clock), ns.
+    pub t_ns: TimeNs,
+    /// Index of the input in the config's `[[input]]` list.
+    pub input: u32,
+    /// `bad_frame`, `bus_error`, `overflow`, `link_down` or `link_up`.
+    pub kind: String,
+    /// For `bus_error`: the controller is bus-off.
+    pub bus_off: bool,
+    /// For `overflow`: frames dropped by the kernel.
+    pub dropped: u32,
+}
+
+impl InputFaultMsg {
+    /// The message for a fault.
+    pub fn new(t_ns: TimeNs, input: u32, fault: InputFault) -> InputFaultMsg {
+        let (kind, bus_off, dropped) = match fault {
+            InputFault::BadFrame => ("bad_frame", false, 0),
+            InputFault::BusError { bus_off } => ("bus_error", bus_off, 0),
+            InputFault::Overflow { dropped } => ("overflow", false, dropped),
+            InputFault::LinkDown => ("link_down", false, 0),
+            InputFault::LinkUp => ("link_up", false, 0),
+        };
+        InputFaultMsg {
+            t_ns,
+            input,
+            kind: kind.to_owned(),
+            bus_off,
+            dropped,
+        }
+    }
+
+    /// The fault, or `None` for a kind this version does not know.
+    pub fn fault(&self) -> Option<InputFault> {
+        Some(match self.kind.as_str() {
+            "bad_frame" => InputFault::BadFrame,
+            "bus_error" => InputFault::BusError {
+                bus_off: self.bus_off,
+            },
+            "overflow" => InputFault::Overflow {
+                dropped: self.dropped,
+            },
+            "link_down" => InputFault::LinkDown,
+            "link_up" => InputFault::LinkUp,
+            _ => return None,
+        })
+    }
+}
+
 /// `/reset`: an operator reset reached the engine.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ResetMsg {
@@ -447,6 +500,19 @@ pub fn schema_for(kind: ChannelKind) -> (&'static str, String) {
             ),
         ),
         ChannelKind::Reset => ("railquake.Reset", obj("railquake.Reset", &[("t_ns", TIME_NS)])),
+        ChannelKind::InputFault => (
+            "railquake.InputFault",
+            obj(
+                "railquake.InputFault",
+                &[
+                    ("t_ns", TIME_NS),
+                    ("input", int),
+                    ("kind", string),
+                    ("bus_off", boolean),
+                    ("dropped", int),
+                ],
+            ),
+        ),
     }
 }
 
@@ -473,11 +539,13 @@ pub enum ChannelKind {
     Episode,
     /// `/reset`.
     Reset,
+    /// `/input_fault`.
+    InputFault,
 }
 
 impl ChannelKind {
     /// Every kind, in schema-id order.
-    pub const ALL: [ChannelKind; 10] = [
+    pub const ALL: [ChannelKind; 11] = [
         ChannelKind::Accel,
         ChannelKind::Pga,
         ChannelKind::Train,
@@ -488,6 +556,7 @@ impl ChannelKind {
         ChannelKind::Status,
         ChannelKind::Episode,
         ChannelKind::Reset,
+        ChannelKind::InputFault,
     ];
 
     /// The kind of a topic, and the id in it for per-sensor and per-train topics.
@@ -512,6 +581,7 @@ impl ChannelKind {
             STATUS_TOPIC => ChannelKind::Status,
             EPISODE_TOPIC => ChannelKind::Episode,
             RESET_TOPIC => ChannelKind::Reset,
+            INPUT_FAULT_TOPIC => ChannelKind::InputFault,
             _ => return None,
         };
         Some((k, None))

@@ -188,6 +188,7 @@ impl EpisodeFile {
             ChannelKind::Status => schema::STATUS_TOPIC.to_owned(),
             ChannelKind::Episode => schema::EPISODE_TOPIC.to_owned(),
             ChannelKind::Reset => schema::RESET_TOPIC.to_owned(),
+            ChannelKind::InputFault => schema::INPUT_FAULT_TOPIC.to_owned(),
         };
         let sid = self.schema_ids[kind as usize];
         let c = self
@@ -270,6 +271,15 @@ impl EpisodeFile {
                 }
                 RecordMsg::Action { rx_ns, action } => {
                     self.write_action(buf, *rx_ns, action)?;
+                    Ok(1)
+                }
+                RecordMsg::InputFault {
+                    rx_ns,
+                    input,
+                    fault,
+                } => {
+                    let m = schema::InputFaultMsg::new(*rx_ns, *input, *fault);
+                    self.write(buf, ChannelKind::InputFault, 0, *rx_ns, *rx_ns, &m)?;
                     Ok(1)
                 }
                 RecordMsg::Reset { rx_ns } => {

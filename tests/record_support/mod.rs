@@ -242,6 +242,7 @@ pub fn topics_of(m: &RecordMsg) -> Vec<String> {
             _ => "/health".to_owned(),
         }],
         RecordMsg::Reset { .. } => vec!["/reset".to_owned()],
+        RecordMsg::InputFault { .. } => vec!["/input_fault".to_owned()],
         RecordMsg::Status(_) => vec!["/status".to_owned()],
         RecordMsg::Shutdown => vec![],
     }
