@@ -119,7 +119,7 @@ enum Input {
     Sample(AccelSample),
     Train(TrainReport),
     Reset,
-    InputFault(u32, crate::alarm::InputFault),
+    Fault(u32, crate::alarm::InputFault),
 }
 
 /// Replays an episode file into a fresh engine and writes the decisions to `out` (text, or the
@@ -180,7 +180,7 @@ pub fn replay_file(path: &Path) -> Result<ReplayReport, RecordError> {
             Decoded::Train(r) => inputs.push((t, 1, i, Input::Train(TrainReport::from(&r)))),
             Decoded::Reset(_) => inputs.push((t, 1, i, Input::Reset)),
             Decoded::InputFault(f) => match f.fault() {
-                Some(fault) => inputs.push((t, 1, i, Input::InputFault(f.input, fault))),
+                Some(fault) => inputs.push((t, 1, i, Input::Fault(f.input, fault))),
                 None => unknown_faults += 1,
             },
             Decoded::Alarm(a) => {
@@ -243,7 +243,7 @@ pub fn replay_file(path: &Path) -> Result<ReplayReport, RecordError> {
                 resets += 1;
                 engine.handle_reset(*t);
             }
-            Input::InputFault(input, fault) => {
+            Input::Fault(input, fault) => {
                 input_faults += 1;
                 engine.handle_input_fault(*t, *input, *fault);
             }
