@@ -398,7 +398,8 @@ fn offline_replay_reproduces_time_driven_decisions_exactly() {
     // Inside one episode: train 7 stops reporting (stale after 3 s: the line maximum applies and
     // its threshold drops from EAT(200) = 60 to EAT(350) = 36 Gal), sensor 3 falls silent (stale,
     // mode degraded, then it recovers), a second quake raises at the stale threshold, and the
-    // alarms release on quiet. Live, those changes happen at tick times; the replay ticks at the
+    // alarms release on quiet; input 0 loses its link for 1.5 s and an operator reset comes too
+    // early (refused). Live, the time-driven changes happen at tick times; the replay ticks at the
     // recorded times of the time-driven actions, so every decision is bit-identical.
     let dir = tempdir();
     let cfg = test_config();
@@ -410,6 +411,8 @@ fn offline_replay_reproduces_time_driven_decisions_exactly() {
         speed_kmh: Some(200.0),
         train_reports_until_s: 2.0,
         silent: Some((3, 3.0, 5.0)),
+        link_down: Some((2.5, 4.0)),
+        reset_at_s: Some(7.0),
     };
     let quakes = [
         Quake {
@@ -449,6 +452,9 @@ fn offline_replay_reproduces_time_driven_decisions_exactly() {
         assert!(kinds.iter().any(|x| x == k), "no {k} decision in {kinds:?}");
     }
     assert!(r.ticks > 1, "time-driven actions were recorded");
+    assert_eq!((r.input_faults, r.resets), (2, 1));
+    assert!(kinds.iter().any(|x| x == "reset_refused"), "{kinds:?}");
+    assert!(kinds.iter().any(|x| x == "warning"), "{kinds:?}");
     assert!(r.all_identical, "{:?}", r.mismatches);
     // And every recorded action, not only alarms, is what the replay decided.
     let live: Vec<_> = out

@@ -3,7 +3,7 @@
 //! send to the recorder to a sink (the recorder handle, or a list).
 #![allow(dead_code, clippy::unwrap_used)] // Test code: a panic is a failed test with its line.
 
-use railquake::alarm::{Action, Engine};
+use railquake::alarm::{Action, Engine, InputFault};
 use railquake::config::{Config, DEFAULT_CONFIG_TOML};
 use railquake::record::RecordMsg;
 use railquake::types::{AccelSample, TrainReport, train_flags};
@@ -93,6 +93,10 @@ pub struct RunOpts {
     pub train_reports_until_s: f64,
     /// This sensor sends nothing from .1 to .2 s (it goes stale, then recovers).
     pub silent: Option<(u32, f64, f64)>,
+    /// Input 0 reports its link down at .0 s and up again at .1 s.
+    pub link_down: Option<(f64, f64)>,
+    /// An operator reset at this time, s.
+    pub reset_at_s: Option<f64>,
 }
 
 impl Default for RunOpts {
@@ -101,6 +105,8 @@ impl Default for RunOpts {
             speed_kmh: None,
             train_reports_until_s: f64::INFINITY,
             silent: None,
+            link_down: None,
+            reset_at_s: None,
         }
     }
 }
@@ -178,6 +184,30 @@ pub fn run_opts(
                 &mut out,
             );
             drain(&mut engine, rx, &mut out, &mut emit);
+        }
+        let at = |x: Option<f64>| x.is_some_and(|x| (x * 100.0).round() as u64 == i);
+        let fault_rx = t_ns + 4_000_000;
+        for (when, fault) in [
+            (opts.link_down.map(|l| l.0), InputFault::LinkDown),
+            (opts.link_down.map(|l| l.1), InputFault::LinkUp),
+        ] {
+            if at(when) {
+                engine.handle_input_fault(fault_rx, 0, fault);
+                emit(
+                    RecordMsg::InputFault {
+                        rx_ns: fault_rx,
+                        input: 0,
+                        fault,
+                    },
+                    &mut out,
+                );
+                drain(&mut engine, fault_rx, &mut out, &mut emit);
+            }
+        }
+        if at(opts.reset_at_s) {
+            engine.handle_reset(fault_rx);
+            emit(RecordMsg::Reset { rx_ns: fault_rx }, &mut out);
+            drain(&mut engine, fault_rx, &mut out, &mut emit);
         }
         let tick = t_ns + 5_000_000;
         engine.handle_tick(tick);
