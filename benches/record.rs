@@ -12,7 +12,7 @@
 //!    at 500 µs, every 10th a 100 Gal spike that raises the brake alarm (so an episode is open and
 //!    being written the whole time with the recorder on).
 //!
-//! Run: `cargo bench --bench record` (add `-- --quick` style criterion flags after `--`).
+//! Run: `cargo bench --bench record` (criterion flags after `--`; `-- --throughput-only` for part 1).
 
 use std::hint::black_box;
 use std::time::{Duration, Instant};
@@ -62,6 +62,7 @@ fn throughput(
     seconds: u64,
     episode: bool,
     compression: (Compression, u32),
+    chunk_size_bytes: u64,
 ) -> (u64, u64, Duration, u64, u64) {
     let dir = tempfile::tempdir().expect("tempdir");
     let cfg = Config::embedded_default().expect("config");
@@ -69,6 +70,7 @@ fn throughput(
     s.dir = dir.path().to_owned();
     s.pre_s = 1.0;
     (s.compression, s.compression_level) = compression;
+    s.chunk_size_bytes = chunk_size_bytes;
     let n = seconds * RATE_HZ * u64::from(SENSORS);
     // Room for everything: the producer is faster than any recorder, so this measures the
     // recorder's own rate (the elapsed time ends when it has finished the file).
@@ -110,22 +112,42 @@ fn throughput(
 }
 
 fn report_throughput() {
+    let mib = 1 << 20;
     let cases = [
         (
             true,
-            (Compression::Zstd, 0),
-            "recording, zstd (default level 3)",
+            (Compression::Zstd, 1),
+            8 * mib,
+            "recording, defaults (zstd level 1, 8 MiB chunks)",
         ),
-        (true, (Compression::Zstd, 1), "recording, zstd level 1"),
-        (true, (Compression::Lz4, 0), "recording, lz4"),
+        (
+            true,
+            (Compression::Zstd, 0),
+            8 * mib,
+            "recording, zstd level 3, 8 MiB chunks",
+        ),
+        (
+            true,
+            (Compression::Zstd, 1),
+            mib,
+            "recording, zstd level 1, 1 MiB chunks",
+        ),
+        (
+            true,
+            (Compression::Lz4, 0),
+            8 * mib,
+            "recording, lz4, 8 MiB chunks",
+        ),
         (
             false,
-            (Compression::Zstd, 0),
+            (Compression::Zstd, 1),
+            8 * mib,
             "ring buffer only (no episode)",
         ),
     ];
-    for (episode, compression, label) in cases {
-        let (samples, written, elapsed, dropped, bytes) = throughput(5, episode, compression);
+    for (episode, compression, chunk, label) in cases {
+        let (samples, written, elapsed, dropped, bytes) =
+            throughput(5, episode, compression, chunk);
         let secs = elapsed.as_secs_f64();
         println!(
             "record throughput, {label}: {samples} samples (1000 sensors x 200 Hz x 5 s) in {secs:.2} s = {:.0} samples/s ({:.0} MCAP msg/s), {:.2}x real time, dropped {dropped}, file {:.1} MB",
@@ -327,7 +349,7 @@ fn daemon_latency(record: bool) -> (Histogram<u64>, Histogram<u64>, usize) {
 fn report_daemon_latency() {
     let line = |name: &str, h: &Histogram<u64>| {
         println!(
-            "{name:<52} n={:>6}  p50 {:>7.2} us  p90 {:>7.2} us  p99 {:>8.2} us  max {:>9.1} us",
+            "{name:<58} n={:>6}  p50 {:>7.2} us  p90 {:>7.2} us  p99 {:>8.2} us  max {:>9.1} us",
             h.len(),
             h.value_at_quantile(0.50) as f64 / 1e3,
             h.value_at_quantile(0.90) as f64 / 1e3,
@@ -335,23 +357,23 @@ fn report_daemon_latency() {
             h.max() as f64 / 1e3
         );
     };
-    for record in [false, true] {
-        let (alarm, sample, files) = daemon_latency(record);
-        let tag = if record {
-            "recorder ON "
-        } else {
-            "recorder OFF"
-        };
-        line(
-            &format!("daemon, {tag}: received -> alarm published"),
-            &alarm,
-        );
-        line(
-            &format!("daemon, {tag}: received -> decided (every sample)"),
-            &sample,
-        );
-        if record {
-            println!("  episode files written: {files}");
+    // Alternate off and on three times: on a shared 2-core VM the run-to-run noise is the scale
+    // to judge the difference against.
+    for run in 1..=3 {
+        for record in [false, true] {
+            let (alarm, sample, files) = daemon_latency(record);
+            let tag = if record { "ON " } else { "OFF" };
+            line(
+                &format!("run {run}, recorder {tag}: received -> alarm published"),
+                &alarm,
+            );
+            line(
+                &format!("run {run}, recorder {tag}: received -> decided, every sample"),
+                &sample,
+            );
+            if record {
+                println!("  episode files written: {files}");
+            }
         }
     }
 }
@@ -361,6 +383,9 @@ fn main() {
         return;
     }
     report_throughput();
+    if std::env::args().any(|a| a == "--throughput-only") {
+        return;
+    }
     report_daemon_latency();
     let mut c = Criterion::default()
         .warm_up_time(Duration::from_secs(1))

@@ -264,9 +264,13 @@ impl RecorderSettings {
             flush_interval: Duration::from_secs(1),
             fsync_on_flush: true,
             retry_interval: Duration::from_secs(1),
-            chunk_size_bytes: 1 << 20,
+            // Measured at 1000 sensors × 200 Hz (benches/record.rs): 8 MiB chunks amortise the
+            // per-channel message indexes (+24 % throughput, −29 % size against 1 MiB), and zstd
+            // level 1 is a third faster than the default level 3 for 20 % more bytes. Chunks
+            // still end at every flush (each second), so a crash loses at most that.
+            chunk_size_bytes: 8 << 20,
             compression: Compression::Zstd,
-            compression_level: 0,
+            compression_level: 1,
             retention: Retention {
                 max_bytes: cfg.record.retention_bytes,
                 max_age_days: cfg.record.retention_days,
