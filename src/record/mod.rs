@@ -499,6 +499,48 @@ mod tests {
         );
     }
 
+    /// Retention runs after each closed episode and keeps the newest one even over the limit.
+    #[test]
+    fn retention_after_each_episode_keeps_the_newest() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut s = settings(dir.path());
+        s.retention = Retention {
+            max_bytes: Some(1),
+            max_age_days: None,
+        };
+        let (handle, thread) = Recorder::spawn(s).unwrap();
+        for id in 1..=3u64 {
+            let t = id * 100_000_000_000;
+            let open = Action::EpisodeOpened {
+                episode_id: id,
+                t_ns: t,
+                pre_from_ns: t,
+                sensor_id: 1,
+                metric_gal: 9.0,
+            };
+            handle.send(RecordMsg::Action {
+                rx_ns: t,
+                action: open,
+            });
+            handle.send(RecordMsg::Action {
+                rx_ns: t + 1,
+                action: Action::EpisodeClosed {
+                    episode_id: id,
+                    t_ns: t + 1,
+                },
+            });
+        }
+        handle.shutdown();
+        let summary = thread.join().unwrap();
+        assert_eq!(summary.files.len(), 3);
+        assert_eq!(summary.stats.files_deleted, 2);
+        let left: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        assert_eq!(left, vec![summary.files[2].clone()]);
+    }
+
     /// Dropping every handle stops the thread and finishes the open file, like `Shutdown`.
     #[test]
     fn dropping_the_handles_finishes_the_open_episode() {

@@ -207,8 +207,8 @@ fn is_episode_name(name: &str) -> bool {
 }
 
 /// Deletes closed episodes (`*.mcap`) older than `max_age_days`, then the oldest while the
-/// directory's episode files (closed and `.part`) exceed `max_bytes`. Never deletes a `.part` file
-/// or `keep`. Returns the deleted files.
+/// directory's episode files (closed and `.part`) exceed `max_bytes`. Never deletes a `.part` file,
+/// `keep`, or the newest closed episode. Returns the deleted files.
 pub fn apply_retention(
     dir: &Path,
     r: &Retention,
@@ -247,6 +247,9 @@ pub fn apply_retention(
     }
     // Names start with the UTC start time, so name order is age order.
     closed.sort();
+    // The newest closed episode is never deleted: after a quake, its record is what matters most,
+    // whatever the limits say (a warning says the directory is over them).
+    closed.pop();
     let mut deleted = Vec::new();
     let remove = |path: &Path, len: u64, total: &mut u64, deleted: &mut Vec<PathBuf>| {
         match std::fs::remove_file(path) {
@@ -279,7 +282,7 @@ pub fn apply_retention(
         }
         if total > max {
             tracing::warn!(dir = %dir.display(), total_bytes = total, max_bytes = max,
-                "episode directory is over its retention size, but only open or unrecovered files are left");
+                "episode directory is over its retention size, but only the newest, open or unrecovered episodes are left");
         }
     }
     Ok(deleted)
@@ -318,13 +321,21 @@ mod tests {
         let deleted = apply_retention(d, &r, now, None).unwrap();
         assert_eq!(deleted, vec![a.clone(), b.clone()]);
         assert!(c.exists() && open.exists() && other.exists());
-        // Age: older than 5 days goes, whatever the size.
+        // Age: older than 5 days goes, whatever the size, except the newest closed episode.
+        let e = touch(d, "20261204T000000Z-5.mcap", 1000, 8.0, now);
         let r = Retention {
             max_bytes: None,
             max_age_days: Some(5.0),
         };
         assert_eq!(apply_retention(d, &r, now, None).unwrap(), vec![c]);
-        assert!(open.exists() && other.exists());
+        assert!(e.exists() && open.exists() && other.exists());
+        // Over the size limit with only the newest closed episode and the open one left.
+        let r = Retention {
+            max_bytes: Some(10),
+            max_age_days: Some(5.0),
+        };
+        assert!(apply_retention(d, &r, now, None).unwrap().is_empty());
+        assert!(e.exists() && open.exists());
     }
 
     #[test]
