@@ -10,6 +10,7 @@ mod vmsupport;
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
+
 use std::time::{Duration, Instant};
 
 use railquake::io::ice::Client;
@@ -33,7 +34,9 @@ fn vcan_config(dir: &Path, prefix: &str, iface: &str, sensors: &[u32], k: u32) -
     text = text.replacen("k = 2", &format!("k = {k}"), 1);
     text = text.replacen(
         "[[input]]\nkind = \"iceoryx2\"",
-        &format!("[[input]]\nkind = \"can\"\niface = \"{iface}\"\n\n[can_output]\niface = \"{iface}\""),
+        &format!(
+            "[[input]]\nkind = \"can\"\niface = \"{iface}\"\n\n[can_output]\niface = \"{iface}\""
+        ),
         1,
     );
     let p = dir.join("railquake.toml");
@@ -41,35 +44,83 @@ fn vcan_config(dir: &Path, prefix: &str, iface: &str, sensors: &[u32], k: u32) -
     p
 }
 
-fn start_daemon(cfg: &Path, dir: &Path) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_railquake"))
-        .args(["run", "--config"])
-        .arg(cfg)
-        .current_dir(dir)
-        .stderr(Stdio::inherit())
-        .spawn()
-        .unwrap()
+/// A child process killed when the test ends, also when it fails.
+struct Proc(Option<Child>);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.0.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
 }
 
-fn replay(cfg: &Path, iface: &str, source: &str, sensors: &str, extra: &[&str]) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_railquake"))
-        .args(["replay", source, "--to", &format!("can:{iface}"), "--sensor-id", sensors])
-        .args(["--speedup", "5", "--pre-s", "1", "--post-s", "1", "--config"])
-        .arg(cfg)
-        .args(extra)
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap()
+impl Proc {
+    fn wait_success(mut self) {
+        let out = self.0.take().unwrap().wait_with_output().unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
 }
 
-fn stop(mut child: Child) {
+fn start_daemon(cfg: &Path, dir: &Path) -> Proc {
+    Proc(Some(
+        Command::new(env!("CARGO_BIN_EXE_railquake"))
+            .args(["run", "--config"])
+            .arg(cfg)
+            .current_dir(dir)
+            .stderr(Stdio::inherit())
+            .spawn()
+            .unwrap(),
+    ))
+}
+
+fn replay(cfg: &Path, iface: &str, source: &str, sensors: &str, extra: &[&str]) -> Proc {
+    Proc(Some(
+        Command::new(env!("CARGO_BIN_EXE_railquake"))
+            .args([
+                "replay",
+                source,
+                "--to",
+                &format!("can:{iface}"),
+                "--sensor-id",
+                sensors,
+            ])
+            .args([
+                "--speedup",
+                "5",
+                "--pre-s",
+                "1",
+                "--post-s",
+                "1",
+                "--config",
+            ])
+            .arg(cfg)
+            .args(extra)
+            .stdout(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    ))
+}
+
+/// SIGTERM, then the exit status must be 0.
+fn stop(mut p: Proc) {
+    let mut child = p.0.take().unwrap();
     unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
     let st = child.wait().unwrap();
     assert!(st.success(), "daemon exit {st}");
 }
 
 /// Frames seen by candump until `until` returns true or `timeout` passes.
-fn watch(dump: &Candump, timeout: Duration, mut until: impl FnMut(&[(u16, Vec<u8>)]) -> bool) -> Vec<(u16, Vec<u8>)> {
+fn watch(
+    dump: &Candump,
+    timeout: Duration,
+    mut until: impl FnMut(&[(u16, Vec<u8>)]) -> bool,
+) -> Vec<(u16, Vec<u8>)> {
     let mut got = Vec::new();
     let t0 = Instant::now();
     while t0.elapsed() < timeout {
@@ -102,7 +153,9 @@ fn alarm(d: &[u8]) -> (u32, u8, u8, f64) {
 }
 
 fn brake_raised(frames: &[(u16, Vec<u8>)]) -> Option<usize> {
-    frames.iter().position(|(id, d)| *id == 0x080 && alarm(d).1 == 0 && alarm(d).2 == 1 && alarm(d).0 == 7)
+    frames
+        .iter()
+        .position(|(id, d)| *id == 0x080 && alarm(d).1 == 0 && alarm(d).2 == 1 && alarm(d).0 == 7)
 }
 
 #[test]
@@ -110,17 +163,43 @@ fn brake_raised(frames: &[(u16, Vec<u8>)]) -> Option<usize> {
 fn el_centro_at_0_1_g_gives_the_brake_alarm_frame_after_the_crossing_sample() {
     let vcan = Vcan::new("rqd0");
     let dir = tempfile::tempdir().unwrap();
-    let cfg = vcan_config(dir.path(), &common::unique_prefix("vm1"), vcan.name, &[1], 1);
+    let cfg = vcan_config(
+        dir.path(),
+        &common::unique_prefix("vm1"),
+        vcan.name,
+        &[1],
+        1,
+    );
     let dump = Candump::start(vcan.name, &writer(vcan.name));
     let daemon = start_daemon(&cfg, dir.path());
     // The daemon is up when its heartbeat appears on the bus.
-    let hb = watch(&dump, Duration::from_secs(30), |f| f.iter().any(|(id, _)| *id == 0x081));
-    assert!(hb.iter().any(|(id, _)| *id == 0x081), "no heartbeat frame: {hb:?}");
-    let rp = replay(&cfg, vcan.name, EL_CENTRO, "1", &["--scale-to-pga-gal", "98.0665", "--train-kmh", "350", "--train-id", "7"]);
-    let frames = watch(&dump, Duration::from_secs(90), |f| brake_raised(f).is_some());
-    let out = rp.wait_with_output().unwrap();
-    assert!(out.status.success());
-    let at = brake_raised(&frames).unwrap_or_else(|| panic!("no brake alarm frame among {} frames", frames.len()));
+    let hb = watch(&dump, Duration::from_secs(30), |f| {
+        f.iter().any(|(id, _)| *id == 0x081)
+    });
+    assert!(
+        hb.iter().any(|(id, _)| *id == 0x081),
+        "no heartbeat frame: {hb:?}"
+    );
+    let rp = replay(
+        &cfg,
+        vcan.name,
+        EL_CENTRO,
+        "1",
+        &[
+            "--scale-to-pga-gal",
+            "98.0665",
+            "--train-kmh",
+            "350",
+            "--train-id",
+            "7",
+        ],
+    );
+    let frames = watch(&dump, Duration::from_secs(90), |f| {
+        brake_raised(f).is_some()
+    });
+    rp.wait_success();
+    let at = brake_raised(&frames)
+        .unwrap_or_else(|| panic!("no brake alarm frame among {} frames", frames.len()));
     let (_, _, _, pga) = alarm(&frames[at].1);
     assert!((36.0..=98.2).contains(&pga), "alarm pga {pga}");
     // The alarm follows a sample of sensor 1 (0x201) whose horizontal acceleration reached
@@ -128,7 +207,10 @@ fn el_centro_at_0_1_g_gives_the_brake_alarm_frame_after_the_crossing_sample() {
     let crossing = frames[..at].iter().position(|(id, d)| {
         *id == 0x201 && (i16_at(d, 0).powi(2) + i16_at(d, 2).powi(2)).sqrt() >= 0.9 * 36.0
     });
-    assert!(crossing.is_some(), "no sample above EAT before the alarm frame");
+    assert!(
+        crossing.is_some(),
+        "no sample above EAT before the alarm frame"
+    );
     // Heartbeats keep coming during the replay (≥ 1 per second of it).
     let beats = frames.iter().filter(|(id, _)| *id == 0x081).count();
     assert!(beats >= 2, "{beats} heartbeats");
@@ -157,16 +239,20 @@ fn interface_down_mid_run_degrades_and_recovers_without_a_crash() {
         }
         None
     };
-    assert!(mode_within(0, 30).is_some(), "never normal with noise flowing");
+    assert!(
+        mode_within(0, 30).is_some(),
+        "never normal with noise flowing"
+    );
     vcan.set("down");
     let degraded = mode_within(2, 20).or_else(|| mode_within(1, 5));
     let s = degraded.expect("no degraded/failed mode after the interface went down");
     assert!(s.input_faults >= 1, "link loss not counted: {s:?}");
     vcan.set("up");
-    assert!(mode_within(0, 30).is_some(), "no recovery to normal after the interface came back");
-    let mut noise = noise;
-    let _ = noise.kill();
-    let _ = noise.wait();
+    assert!(
+        mode_within(0, 30).is_some(),
+        "no recovery to normal after the interface came back"
+    );
+    drop(noise);
     stop(daemon);
 }
 
@@ -175,28 +261,71 @@ fn interface_down_mid_run_degrades_and_recovers_without_a_crash() {
 fn two_out_of_three_with_one_sensor_replaying_noise() {
     let vcan = Vcan::new("rqd2");
     let dir = tempfile::tempdir().unwrap();
-    let cfg = vcan_config(dir.path(), &common::unique_prefix("vm3"), vcan.name, &[1, 2, 3], 2);
+    let cfg = vcan_config(
+        dir.path(),
+        &common::unique_prefix("vm3"),
+        vcan.name,
+        &[1, 2, 3],
+        2,
+    );
     let dump = Candump::start(vcan.name, &writer(vcan.name));
     let daemon = start_daemon(&cfg, dir.path());
-    watch(&dump, Duration::from_secs(30), |f| f.iter().any(|(id, _)| *id == 0x081));
+    watch(&dump, Duration::from_secs(30), |f| {
+        f.iter().any(|(id, _)| *id == 0x081)
+    });
     // El Centro on sensor 1 only, noise on 2 and 3: one vote of two, no brake alarm.
-    let quake = replay(&cfg, vcan.name, EL_CENTRO, "1", &["--scale-to-pga-gal", "98.0665", "--train-kmh", "350", "--train-id", "7"]);
+    let quake = replay(
+        &cfg,
+        vcan.name,
+        EL_CENTRO,
+        "1",
+        &[
+            "--scale-to-pga-gal",
+            "98.0665",
+            "--train-kmh",
+            "350",
+            "--train-id",
+            "7",
+        ],
+    );
     let n1 = replay(&cfg, vcan.name, "noise:0.5", "2,3", &["--loop"]);
-    let out = quake.wait_with_output().unwrap();
-    assert!(out.status.success());
-    let frames = watch(&dump, Duration::from_secs(2), |_| false);
-    assert!(brake_raised(&frames).is_none(), "1 of 3 sensors must not raise a 2oo3 brake alarm");
-    let mut n1 = n1;
-    let _ = n1.kill();
-    let _ = n1.wait();
+    let frames = watch(&dump, Duration::from_secs(90), |f| {
+        f.iter().filter(|(id, _)| *id == 0x201).count() >= 5372
+    });
+    quake.wait_success();
+    let frames: Vec<_> = frames
+        .into_iter()
+        .chain(watch(&dump, Duration::from_secs(1), |_| false))
+        .collect();
+    assert!(
+        brake_raised(&frames).is_none(),
+        "1 of 3 sensors must not raise a 2oo3 brake alarm"
+    );
+    drop(n1);
     // El Centro on sensors 1 and 2, noise on 3: two votes, brake alarm.
-    let quake = replay(&cfg, vcan.name, EL_CENTRO, "1,2", &["--scale-to-pga-gal", "98.0665", "--train-kmh", "350", "--train-id", "7"]);
+    let quake = replay(
+        &cfg,
+        vcan.name,
+        EL_CENTRO,
+        "1,2",
+        &[
+            "--scale-to-pga-gal",
+            "98.0665",
+            "--train-kmh",
+            "350",
+            "--train-id",
+            "7",
+        ],
+    );
     let n2 = replay(&cfg, vcan.name, "noise:0.5", "3", &["--loop"]);
-    let frames = watch(&dump, Duration::from_secs(90), |f| brake_raised(f).is_some());
-    assert!(brake_raised(&frames).is_some(), "2 of 3 sensors must raise the brake alarm");
-    let _ = quake.wait_with_output();
-    let mut n2 = n2;
-    let _ = n2.kill();
-    let _ = n2.wait();
+    let frames = watch(&dump, Duration::from_secs(90), |f| {
+        brake_raised(f).is_some()
+    });
+    assert!(
+        brake_raised(&frames).is_some(),
+        "2 of 3 sensors must raise the brake alarm"
+    );
+    quake.wait_success();
+    drop(n2);
     stop(daemon);
 }

@@ -1119,13 +1119,13 @@ impl Engine {
     }
 
     /// With no healthy sensor, latches the fail-safe alarm (policy `alarm`) — unless it is start-up
-    /// and some sensor has not delivered its first sample yet; then the tick at the end of
+    /// and some sensor has not yet delivered a sample while healthy; then the tick at the end of
     /// `health.startup_grace_s` decides.
     fn fail_safe(&mut self, now: TimeNs) {
         if self.s.on_all_failed != AllFailedPolicy::Alarm {
             return;
         }
-        if now < self.grace_until_ns && !self.sensors.iter().all(SensorState::seen) {
+        if now < self.grace_until_ns && !self.sensors.iter().all(SensorState::has_voted) {
             return;
         }
         for i in 0..self.slots.len() {

@@ -125,8 +125,8 @@ pub(super) struct SensorState {
     saturated: bool,
     unsynced: bool,
     running_pga_gal: f64,
-    /// At least one sample was accepted since start.
-    seen: bool,
+    /// At least one sample was accepted while the sensor was voting, since start.
+    voted: bool,
 }
 
 impl SensorState {
@@ -166,13 +166,14 @@ impl SensorState {
             saturated: false,
             unsynced: false,
             running_pga_gal: 0.0,
-            seen: false,
+            voted: false,
         }
     }
 
-    /// Whether the sensor has delivered an accepted sample since start.
-    pub fn seen(&self) -> bool {
-        self.seen
+    /// Whether the sensor has delivered a sample while healthy since start (a sensor that was
+    /// only ever stale or recovering has not).
+    pub fn has_voted(&self) -> bool {
+        self.voted
     }
 
     pub fn id(&self) -> u32 {
@@ -324,7 +325,6 @@ impl SensorState {
             Metric::ThreeD => magnitude_3d,
         };
         out.accepted = true;
-        self.seen = true;
         out.filtered_gal = f;
         out.horizontal_gal = horizontal;
         out.magnitude_3d_gal = magnitude_3d;
@@ -357,6 +357,7 @@ impl SensorState {
         }
         out.voting = self.fault.is_none();
         if out.voting {
+            self.voted = true;
             self.window.record(now, metric);
             self.running_pga_gal = self.running_pga_gal.max(metric);
         }
