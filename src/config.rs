@@ -47,6 +47,14 @@ pub enum ConfigError {
         /// A suggestion, e.g. for a key given in the wrong unit.
         hint: String,
     },
+    /// `eat.source = "simulate"` could not produce a table.
+    #[error("{file}: EAT(V) from the simulator: {message}")]
+    Simulate {
+        /// The file name.
+        file: String,
+        /// What failed.
+        message: String,
+    },
     /// A value parsed but is not acceptable.
     #[error("{file}:{line}:{column}: `{key}` {message}")]
     Invalid {
@@ -129,6 +137,31 @@ pub mod raw {
         pub source: String,
         #[serde(default)]
         pub table: Vec<EatPoint>,
+        pub model_dir: Option<String>,
+        pub cache_dir: Option<String>,
+        pub motions: Option<Vec<Motion>>,
+        pub reduction: Option<f64>,
+        pub knee_kmh: Option<f64>,
+        pub speed_step_kmh: Option<f64>,
+        pub speed_max_kmh: Option<f64>,
+        pub pga_step_g: Option<f64>,
+        pub pga_max_g: Option<f64>,
+        pub bisection_steps: Option<u32>,
+        pub limit_qp: Option<f64>,
+        pub limit_lateral_force_kn: Option<f64>,
+        pub limit_body_lat_acc_g: Option<f64>,
+    }
+
+    /// A ground motion of the EAT sweep: `"synthetic:<site>"`, a record path, or a table with a
+    /// vertical component.
+    #[derive(Debug, Deserialize)]
+    #[serde(untagged)]
+    pub enum Motion {
+        Name(String),
+        Files {
+            horizontal: String,
+            vertical: Option<String>,
+        },
     }
 
     #[derive(Debug, Deserialize)]
@@ -384,6 +417,19 @@ pub struct CanOutputConfig {
     pub ids: crate::io::can::CanIdMap,
 }
 
+/// How a simulated EAT table was obtained.
+#[derive(Debug, Clone, Serialize)]
+pub struct SimulateInfo {
+    /// What the table depends on.
+    pub spec: crate::eat::simulate::SimulateSpec,
+    /// The sim-cache key.
+    pub cache_key: String,
+    /// Hit, miss, or (for a replay) taken from a recording.
+    pub cache: String,
+    /// The cache file.
+    pub cache_file: PathBuf,
+}
+
 /// The validated configuration.
 #[derive(Debug, Clone, Serialize)]
 pub struct Config {
@@ -402,6 +448,8 @@ pub struct Config {
     pub absurd_speed_kmh: f64,
     /// The EAT(V) table in use.
     pub eat: EatTable,
+    /// For `eat.source = "simulate"`: the spec, the cache key and whether the cache was hit.
+    pub eat_simulate: Option<SimulateInfo>,
     /// Alarm engine settings.
     pub alarm: AlarmConfig,
     /// Votes required (k of k-out-of-n; n is the number of sensors).
@@ -428,25 +476,67 @@ impl Config {
         Config::from_toml(DEFAULT_CONFIG_TOML, DEFAULT_CONFIG_NAME)
     }
 
-    /// Reads and validates a configuration file.
+    /// Reads and validates a configuration file. Relative paths in it are relative to its directory.
     pub fn from_file(path: &Path) -> Result<Config, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
             path: path.to_owned(),
             source,
         })?;
-        Config::from_toml(&text, &path.display().to_string())
+        let base = path
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
+        Validator {
+            text: &text,
+            file: &path.display().to_string(),
+            base,
+            eat_override: None,
+        }
+        .run()
     }
 
-    /// Parses and validates TOML text; `file` names it in errors.
+    /// Parses and validates TOML text; `file` names it in errors; relative paths are relative to the
+    /// working directory.
     pub fn from_toml(text: &str, file: &str) -> Result<Config, ConfigError> {
-        let raw: raw::File = toml::from_str(text).map_err(|e| parse_error(text, file, &e))?;
-        let v = Validator { text, file };
-        v.validate(raw)
+        Validator {
+            text,
+            file,
+            base: Path::new("."),
+            eat_override: None,
+        }
+        .run()
+    }
+
+    /// Like [`Config::from_toml`], but with the EAT table given (a recorded episode's table), so
+    /// that a replay uses exactly the thresholds of the recording and never recomputes.
+    pub fn from_toml_with_eat(
+        text: &str,
+        file: &str,
+        eat: EatTable,
+    ) -> Result<Config, ConfigError> {
+        Validator {
+            text,
+            file,
+            base: Path::new("."),
+            eat_override: Some(eat),
+        }
+        .run()
     }
 
     /// Number of configured sensors (n of k-out-of-n).
     pub fn vote_n(&self) -> u32 {
         u32::try_from(self.sensors.len()).unwrap_or(u32::MAX)
+    }
+
+    /// The EAT table as JSON, with the simulator's cache status when it was simulated.
+    pub fn eat_json(&self) -> serde_json::Value {
+        let mut eat = self.eat.to_json();
+        if let (Some(info), Some(obj)) = (&self.eat_simulate, eat.as_object_mut()) {
+            obj.insert("cache".into(), serde_json::json!(info.cache));
+            obj.insert("cache_file".into(), serde_json::json!(info.cache_file));
+            obj.insert("simulate".into(), serde_json::json!(info.spec));
+        }
+        eat
     }
 
     /// The configuration as JSON for `check-config --json` (stable keys).
@@ -457,7 +547,7 @@ impl Config {
             "site": self.site_name,
             "line_max_speed_kmh": self.line_max_speed_kmh,
             "absurd_speed_kmh": self.absurd_speed_kmh,
-            "eat": self.eat.to_json(),
+            "eat": self.eat_json(),
             "sensors": self.sensors,
             "vote": {"k": self.vote_k, "n": self.vote_n()},
             "alarm": self.alarm,
@@ -627,9 +717,19 @@ enum Seg<'a> {
 struct Validator<'a> {
     text: &'a str,
     file: &'a str,
+    /// Directory relative paths are resolved against.
+    base: &'a Path,
+    /// A table to use instead of computing one.
+    eat_override: Option<EatTable>,
 }
 
 impl Validator<'_> {
+    fn run(self) -> Result<Config, ConfigError> {
+        let raw: raw::File =
+            toml::from_str(self.text).map_err(|e| parse_error(self.text, self.file, &e))?;
+        self.validate(raw)
+    }
+
     /// Byte offset of a key path in the document (the deepest part found).
     fn locate(&self, path: &[Seg<'_>]) -> usize {
         use toml::de::{DeTable, DeValue};
@@ -747,7 +847,7 @@ impl Validator<'_> {
             "km/h (at least the line maximum)",
         )?;
 
-        let eat = self.eat(&raw.eat)?;
+        let (eat, eat_simulate) = self.eat(&raw.eat)?;
 
         let a = &raw.alarm;
         let metric = match a.metric.as_str() {
@@ -1129,6 +1229,7 @@ impl Validator<'_> {
             line_max_speed_kmh,
             absurd_speed_kmh,
             eat,
+            eat_simulate,
             alarm,
             vote_k,
             sensors,
@@ -1166,41 +1267,238 @@ impl Validator<'_> {
         Ok(ids)
     }
 
-    fn eat(&self, e: &raw::Eat) -> Result<EatTable, ConfigError> {
+    fn eat(&self, e: &raw::Eat) -> Result<(EatTable, Option<SimulateInfo>), ConfigError> {
         use Seg::{Index, Key};
+        let sim_keys_given = e.model_dir.is_some()
+            || e.cache_dir.is_some()
+            || e.motions.is_some()
+            || e.reduction.is_some()
+            || e.knee_kmh.is_some()
+            || e.speed_step_kmh.is_some()
+            || e.speed_max_kmh.is_some()
+            || e.pga_step_g.is_some()
+            || e.pga_max_g.is_some()
+            || e.bisection_steps.is_some()
+            || e.limit_qp.is_some()
+            || e.limit_lateral_force_kn.is_some()
+            || e.limit_body_lat_acc_g.is_some();
+        if e.source != "simulate" && sim_keys_given {
+            return Err(self.err(
+                &[Key("eat"), Key("source")],
+                format!("is {:?}, but simulator keys are given; set source = \"simulate\" or remove them", e.source),
+            ));
+        }
+        if e.source != "table" && !e.table.is_empty() {
+            return Err(self.err(
+                &[Key("eat"), Key("table")],
+                format!(
+                    "is given but `eat.source` is {:?}; remove it or set source = \"table\"",
+                    e.source
+                ),
+            ));
+        }
         match e.source.as_str() {
-            "paper" => {
-                if !e.table.is_empty() {
-                    return Err(self.err(
-                        &[Key("eat"), Key("table")],
-                        "is given but `eat.source` is \"paper\"; remove it or set source = \"table\"",
-                    ));
-                }
-                Ok(EatTable::paper())
-            }
+            "paper" => Ok((EatTable::paper(), None)),
             "table" => {
                 let points: Vec<(f64, f64)> =
                     e.table.iter().map(|p| (p.speed_kmh, p.eat_gal)).collect();
-                EatTable::from_config_points(&points).map_err(|err| {
-                    let path: Vec<Seg<'_>> = match err {
-                        EatError::Point { index, .. } => {
-                            vec![Key("eat"), Key("table"), Index(index)]
-                        }
-                        _ => vec![Key("eat"), Key("table")],
-                    };
-                    self.err(&path, err.to_string())
-                })
+                EatTable::from_config_points(&points)
+                    .map(|t| (t, None))
+                    .map_err(|err| {
+                        let path: Vec<Seg<'_>> = match err {
+                            EatError::Point { index, .. } => {
+                                vec![Key("eat"), Key("table"), Index(index)]
+                            }
+                            _ => vec![Key("eat"), Key("table")],
+                        };
+                        self.err(&path, err.to_string())
+                    })
             }
-            "simulate" => Err(self.err(
-                &[Key("eat"), Key("source")],
-                "is \"simulate\", but this build computes EAT(V) only from \"paper\" (Eq. 4.1) or \
-                 \"table\"; the simulator source is not wired into the daemon yet",
-            )),
+            "simulate" => self.simulate(e),
             other => Err(self.err(
                 &[Key("eat"), Key("source")],
                 format!("is {other:?}; expected \"paper\", \"table\" or \"simulate\""),
             )),
         }
+    }
+
+    /// `eat.source = "simulate"`: the spec from the keys (the paper's grid by default), then the
+    /// table from sim-cache or the simulator.
+    fn simulate(&self, e: &raw::Eat) -> Result<(EatTable, Option<SimulateInfo>), ConfigError> {
+        use crate::eat::derive::Simplify;
+        use crate::eat::simulate::{self, MotionSpec, SimulateSpec};
+        use crate::sim::sweep::{Limits, SweepSettings};
+        use Seg::{Index, Key};
+        let at = |k: &'static str| [Key("eat"), Key(k)];
+        let motions: Vec<MotionSpec> = match &e.motions {
+            None => ["hard", "medium", "soft"]
+                .iter()
+                .map(|s| MotionSpec::Synthetic((*s).to_owned()))
+                .collect(),
+            Some(list) if list.is_empty() => {
+                return Err(self.err(
+                    &at("motions"),
+                    "is empty; expected at least one ground motion",
+                ));
+            }
+            Some(list) => list
+                .iter()
+                .map(|m| match m {
+                    raw::Motion::Name(n) => match n.strip_prefix("synthetic:") {
+                        Some(site) => MotionSpec::Synthetic(site.to_owned()),
+                        None => MotionSpec::File {
+                            horizontal: PathBuf::from(n),
+                            vertical: None,
+                        },
+                    },
+                    raw::Motion::Files {
+                        horizontal,
+                        vertical,
+                    } => MotionSpec::File {
+                        horizontal: PathBuf::from(horizontal),
+                        vertical: vertical.as_ref().map(PathBuf::from),
+                    },
+                })
+                .collect(),
+        };
+        let step = self.range(
+            &at("speed_step_kmh"),
+            e.speed_step_kmh.unwrap_or(20.0),
+            1.0,
+            false,
+            200.0,
+            "km/h",
+        )?;
+        let vmax = self.range(
+            &at("speed_max_kmh"),
+            e.speed_max_kmh.unwrap_or(400.0),
+            step,
+            false,
+            600.0,
+            "km/h",
+        )?;
+        let pga_step_g = self.range(
+            &at("pga_step_g"),
+            e.pga_step_g.unwrap_or(0.02),
+            0.001,
+            false,
+            0.5,
+            "g",
+        )?;
+        let pga_max_g = self.range(
+            &at("pga_max_g"),
+            e.pga_max_g.unwrap_or(0.24),
+            pga_step_g,
+            false,
+            2.0,
+            "g",
+        )?;
+        let n_speeds = (vmax / step).round() as usize;
+        let n_pga = (pga_max_g / pga_step_g).round() as usize;
+        let mut spec = SimulateSpec {
+            model_dir: e.model_dir.as_ref().map(PathBuf::from),
+            cache_dir: PathBuf::from(e.cache_dir.as_deref().unwrap_or("sim-cache")),
+            motions,
+            sweep: SweepSettings {
+                speeds_kmh: (0..=n_speeds).map(|i| i as f64 * step).collect(),
+                pga_grid_gal: (0..=n_pga)
+                    .map(|i| i as f64 * pga_step_g * GAL_PER_G)
+                    .collect(),
+                bisection_steps: e.bisection_steps.unwrap_or(4).min(20),
+                limits: Limits {
+                    qp: self.range(
+                        &at("limit_qp"),
+                        e.limit_qp.unwrap_or(0.8),
+                        0.0,
+                        true,
+                        2.0,
+                        "",
+                    )?,
+                    lateral_force_kn: self.range(
+                        &at("limit_lateral_force_kn"),
+                        e.limit_lateral_force_kn.unwrap_or(80.0),
+                        0.0,
+                        true,
+                        500.0,
+                        "kN",
+                    )?,
+                    body_lat_acc_g: self.range(
+                        &at("limit_body_lat_acc_g"),
+                        e.limit_body_lat_acc_g.unwrap_or(0.10),
+                        0.0,
+                        true,
+                        1.0,
+                        "g",
+                    )?,
+                },
+            },
+            simplify: Simplify {
+                reduction: self.range(
+                    &at("reduction"),
+                    e.reduction.unwrap_or(0.8),
+                    0.0,
+                    true,
+                    1.0,
+                    "(fraction of the limit)",
+                )?,
+                knee_kmh: match e.knee_kmh {
+                    Some(k) => Some(self.range(&at("knee_kmh"), k, 0.0, false, vmax, "km/h")?),
+                    None => None,
+                },
+            },
+        };
+        simulate::rebase(&mut spec, self.base);
+        for (i, m) in spec.motions.iter().enumerate() {
+            if let MotionSpec::File {
+                horizontal,
+                vertical,
+            } = m
+            {
+                for p in std::iter::once(horizontal).chain(vertical) {
+                    if !p.is_file() {
+                        return Err(self.err(
+                            &[Key("eat"), Key("motions"), Index(i)],
+                            format!("names {}, which is not a readable file", p.display()),
+                        ));
+                    }
+                }
+            }
+        }
+        let fail = |message: String| ConfigError::Simulate {
+            file: self.file.to_owned(),
+            message,
+        };
+        if let Some(table) = &self.eat_override {
+            let key = table.provenance().cache_key.clone().unwrap_or_default();
+            let cache_file = crate::eat::cache::path_of(&spec.cache_dir, &key);
+            let info = SimulateInfo {
+                spec,
+                cache_key: key,
+                cache: "recorded".into(),
+                cache_file,
+            };
+            return Ok((table.clone(), Some(info)));
+        }
+        let last = std::sync::atomic::AtomicUsize::new(0);
+        let progress = |done: usize, total: usize| {
+            let decile = done * 10 / total.max(1);
+            if last.fetch_max(decile, std::sync::atomic::Ordering::Relaxed) < decile {
+                tracing::info!(done, total, "EAT sweep progress");
+            }
+        };
+        let r = simulate::resolve(&spec, &progress).map_err(|e| fail(e.to_string()))?;
+        let cache = match &r.cache {
+            simulate::CacheStatus::Hit => "hit".to_owned(),
+            simulate::CacheStatus::Miss(None) => "miss".to_owned(),
+            simulate::CacheStatus::Miss(Some(why)) => format!("miss (recomputed: {why})"),
+        };
+        let info = SimulateInfo {
+            spec,
+            cache_key: r.key,
+            cache,
+            cache_file: r.path,
+        };
+        Ok((r.table, Some(info)))
     }
 }
 

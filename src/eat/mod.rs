@@ -5,7 +5,9 @@
 //! first point the first value applies, above the last point the last value applies and the lookup
 //! says so (the engine raises a health warning).
 
+pub mod cache;
 pub mod derive;
+pub mod simulate;
 
 use std::fmt;
 

@@ -1,0 +1,309 @@
+//! `eat.source = "simulate"`: EAT(V) from the embedded simulator. Builds the cache key from the model,
+//! the ground-motion files, the sweep and simplification settings and `SIM_MODEL_VERSION`; loads a
+//! matching sim-cache entry, or runs the sweep (progress reported) and stores a new one.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use serde::Serialize;
+
+use super::cache::{self, EatResult, KeyBuilder, Lookup};
+use super::derive::{self, DeriveError, Simplify};
+use super::{EatSource, EatTable, Provenance};
+use crate::sim::sweep::{self, Evaluator, Indices, SweepError, SweepSettings};
+use crate::sim::{GroundMotion, Model, SIM_MODEL_VERSION, Scenario, SimError};
+
+/// The embedded default model (`config/model/*.toml`), so that a fresh checkout or an installed
+/// binary runs without the files.
+pub fn embedded_model() -> Result<Model, SimError> {
+    Model::from_strs(
+        include_str!("../../config/model/vehicle.toml"),
+        include_str!("../../config/model/bridge.toml"),
+        include_str!("../../config/model/track.toml"),
+        include_str!("../../config/model/simulation.toml"),
+        include_str!("../../config/model/ground_motion.toml"),
+    )
+}
+
+/// One ground motion of the set.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MotionSpec {
+    /// `synthetic:<site>`, from the model's site classes.
+    Synthetic(String),
+    /// A record file and an optional vertical component.
+    File {
+        /// Horizontal (lateral) component.
+        horizontal: PathBuf,
+        /// Vertical component.
+        vertical: Option<PathBuf>,
+    },
+}
+
+/// Everything `simulate` depends on (validated config).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SimulateSpec {
+    /// Model directory; `None` for the embedded model.
+    pub model_dir: Option<PathBuf>,
+    /// sim-cache directory.
+    pub cache_dir: PathBuf,
+    /// The ground motions.
+    pub motions: Vec<MotionSpec>,
+    /// The sweep grid and limits.
+    pub sweep: SweepSettings,
+    /// Reduction and simplification.
+    pub simplify: Simplify,
+}
+
+/// Whether the cache was used.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CacheStatus {
+    /// Loaded from sim-cache.
+    Hit,
+    /// Computed and stored (no entry, or the entry could not be trusted: the reason).
+    Miss(Option<String>),
+}
+
+/// The outcome of [`resolve`].
+#[derive(Debug, Clone)]
+pub struct Resolved {
+    /// The table for the engine.
+    pub table: EatTable,
+    /// Sweep, curves and table.
+    pub result: EatResult,
+    /// The cache key.
+    pub key: String,
+    /// Hit or miss.
+    pub cache: CacheStatus,
+    /// The cache file.
+    pub path: PathBuf,
+}
+
+/// Why EAT could not be computed.
+#[derive(Debug, thiserror::Error)]
+pub enum SimulateError {
+    /// The model or a ground motion could not be loaded.
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    /// The sweep failed.
+    #[error(transparent)]
+    Sweep(#[from] SweepError),
+    /// The curves give no admissible table.
+    #[error(transparent)]
+    Derive(#[from] DeriveError),
+    /// The derived table is not a valid EAT table.
+    #[error("derived table: {0}")]
+    Table(#[from] super::EatError),
+    /// A file could not be read for the key.
+    #[error("cannot read {path}: {source}")]
+    Io {
+        /// File.
+        path: PathBuf,
+        /// Cause.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The cache could not be written.
+    #[error(transparent)]
+    Cache(#[from] cache::CacheError),
+    /// A value could not be serialized for the key.
+    #[error("cache key: {0}")]
+    Key(String),
+}
+
+/// Runs the simulator for the sweep: one [`crate::sim::engine::Simulator`] (bridge modes computed
+/// once) shared by all runs.
+struct SimEvaluator {
+    sim: crate::sim::engine::Simulator,
+    motions: Vec<GroundMotion>,
+}
+
+impl Evaluator for SimEvaluator {
+    fn evaluate(&self, speed_kmh: f64, record: usize, pga_gal: f64) -> Result<Indices, String> {
+        let ground = if pga_gal > 0.0 {
+            self.motions.get(record).cloned()
+        } else {
+            None
+        };
+        let sc = Scenario {
+            speed_kmh,
+            pga_gal,
+            ground,
+            ..Scenario::quiet(speed_kmh)
+        };
+        let r = self.sim.run(&sc).map_err(|e| e.to_string())?;
+        Ok(Indices {
+            qp: r.max_qp,
+            lateral_force_kn: r.max_lateral_force_kn,
+            body_lat_acc_g: r.max_body_lat_acc_g,
+            unloading_ratio: r.max_unloading_ratio,
+        })
+    }
+
+    fn records(&self) -> usize {
+        self.motions.len()
+    }
+
+    fn record_name(&self, record: usize) -> String {
+        self.motions
+            .get(record)
+            .map_or_else(String::new, |m| m.label.clone())
+    }
+}
+
+fn load_model(spec: &SimulateSpec) -> Result<Model, SimError> {
+    match &spec.model_dir {
+        Some(d) => Model::load(d),
+        None => embedded_model(),
+    }
+}
+
+/// The cache key of a spec (reads the model and every ground-motion file).
+pub fn cache_key(spec: &SimulateSpec, model: &Model) -> Result<String, SimulateError> {
+    fn json<T: Serialize>(v: &T) -> Result<Vec<u8>, SimulateError> {
+        serde_json::to_vec(v).map_err(|e| SimulateError::Key(e.to_string()))
+    }
+    let mut k = KeyBuilder::default()
+        .part("sim_model_version", &SIM_MODEL_VERSION.to_le_bytes())
+        .part("model", &json(model)?)
+        .part("sweep", &json(&spec.sweep)?)
+        .part("simplify", &json(&spec.simplify)?);
+    for m in &spec.motions {
+        match m {
+            MotionSpec::Synthetic(site) => k = k.part("synthetic", site.as_bytes()),
+            MotionSpec::File {
+                horizontal,
+                vertical,
+            } => {
+                for p in std::iter::once(horizontal).chain(vertical) {
+                    let bytes = std::fs::read(p).map_err(|source| SimulateError::Io {
+                        path: p.clone(),
+                        source,
+                    })?;
+                    k = k.part("record", &bytes);
+                }
+                k = k.part("vertical", &[u8::from(vertical.is_some())]);
+            }
+        }
+    }
+    Ok(k.finish())
+}
+
+/// Loads the table from sim-cache, or computes and stores it. `progress(done, total)` is called from
+/// worker threads during a computation.
+pub fn resolve(
+    spec: &SimulateSpec,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Resolved, SimulateError> {
+    let model = load_model(spec)?;
+    let key = cache_key(spec, &model)?;
+    let path = cache::path_of(&spec.cache_dir, &key);
+    let reason = match cache::load(&spec.cache_dir, &key, SIM_MODEL_VERSION) {
+        Lookup::Hit(result) => {
+            let table = table_of(&result.table, &key)?;
+            return Ok(Resolved {
+                table,
+                result: *result,
+                key,
+                cache: CacheStatus::Hit,
+                path,
+            });
+        }
+        Lookup::Miss => None,
+        Lookup::Invalid(why) => {
+            tracing::warn!(reason = %why, "sim-cache entry not trusted; recomputing EAT(V)");
+            Some(why)
+        }
+    };
+    let t0 = Instant::now();
+    let motions = spec
+        .motions
+        .iter()
+        .map(|m| {
+            let g = match m {
+                MotionSpec::Synthetic(site) => {
+                    crate::sim::cli::resolve_ground(&model, &format!("synthetic:{site}"), None)?
+                }
+                MotionSpec::File {
+                    horizontal,
+                    vertical,
+                } => crate::sim::cli::resolve_ground(
+                    &model,
+                    &horizontal.display().to_string(),
+                    vertical.as_deref(),
+                )?,
+            };
+            g.ok_or_else(|| SimError::Usage("a ground motion resolved to none".into()))
+        })
+        .collect::<Result<Vec<_>, SimError>>()?;
+    let eval = SimEvaluator {
+        sim: crate::sim::engine::Simulator::new(&model)?,
+        motions,
+    };
+    tracing::info!(
+        key = %&key[..16],
+        runs_at_least = spec.sweep.speeds_kmh.len() * spec.motions.len(),
+        "computing EAT(V) with the simulator (sim-cache miss)"
+    );
+    let sweep = sweep::run(&eval, &spec.sweep, progress)?;
+    let curves = derive::limit_curves(&sweep);
+    let table = derive::simplify(&curves.envelope, &spec.simplify)?;
+    let result = EatResult {
+        sweep,
+        curves,
+        simplify: spec.simplify,
+        table,
+        wall_s: t0.elapsed().as_secs_f64(),
+    };
+    let eat = table_of(&result.table, &key)?;
+    let path = cache::store(&spec.cache_dir, &key, SIM_MODEL_VERSION, &result)?;
+    tracing::info!(path = %path.display(), wall_s = result.wall_s, runs = result.sweep.runs.len(), "EAT(V) computed and cached");
+    Ok(Resolved {
+        table: eat,
+        result,
+        key,
+        cache: CacheStatus::Miss(reason),
+        path,
+    })
+}
+
+fn table_of(points: &[(f64, f64)], key: &str) -> Result<EatTable, super::EatError> {
+    EatTable::new(
+        points,
+        Provenance {
+            source: EatSource::Simulate,
+            description:
+                "computed by the embedded train-track-bridge simulator (sweep, limit curves, \
+                          conservative Eq. 4.1-form simplification)"
+                    .to_owned(),
+            cache_key: Some(key.to_owned()),
+        },
+    )
+}
+
+/// The spec's paths, resolved against the config file's directory (relative paths in a config file
+/// mean relative to that file; for the embedded config, to the working directory).
+pub fn rebase(spec: &mut SimulateSpec, base: &Path) {
+    let fix = |p: &mut PathBuf| {
+        if p.is_relative() {
+            *p = base.join(&*p);
+        }
+    };
+    if let Some(d) = &mut spec.model_dir {
+        fix(d);
+    }
+    fix(&mut spec.cache_dir);
+    for m in &mut spec.motions {
+        if let MotionSpec::File {
+            horizontal,
+            vertical,
+        } = m
+        {
+            fix(horizontal);
+            if let Some(v) = vertical {
+                fix(v);
+            }
+        }
+    }
+}
