@@ -211,9 +211,10 @@ fn el_centro_at_0_1_g_gives_the_brake_alarm_frame_after_the_crossing_sample() {
         crossing.is_some(),
         "no sample above EAT before the alarm frame"
     );
-    // Heartbeats keep coming during the replay (≥ 1 per second of it).
-    let beats = frames.iter().filter(|(id, _)| *id == 0x081).count();
-    assert!(beats >= 2, "{beats} heartbeats");
+    // Heartbeats keep coming (at least once a second) after the alarm.
+    let after = watch(&dump, Duration::from_millis(2500), |_| false);
+    let beats = after.iter().filter(|(id, _)| *id == 0x081).count();
+    assert!(beats >= 2, "{beats} heartbeats in 2.5 s after the alarm");
     stop(daemon);
 }
 
