@@ -32,6 +32,9 @@ fn vcan_config(dir: &Path, prefix: &str, iface: &str, sensors: &[u32], k: u32) -
         .collect();
     text.replace_range(start..end, &sensor_tables);
     text = text.replacen("k = 2", &format!("k = {k}"), 1);
+    // The VM runs under TCG on a shared host: tolerate 2 s stalls before calling a sensor stale,
+    // so that a host hiccup does not degrade the vote in the middle of a test.
+    text = text.replacen("stale_after_periods = 20", "stale_after_periods = 200", 1);
     text = text.replacen(
         "[[input]]\nkind = \"iceoryx2\"",
         &format!(
@@ -329,4 +332,90 @@ fn two_out_of_three_with_one_sensor_replaying_noise() {
     quake.wait_success();
     drop(n2);
     stop(daemon);
+}
+
+/// Benchmark-style report (nothing timed is asserted): a 100 Gal sample frame written → the brake
+/// alarm frame read back, through the real daemon on vcan, under TCG. Auto reset with no quiet time
+/// lets every spike raise again.
+#[test]
+#[ignore = "needs vcan: run by tests/vm/run-can-tests inside the VM"]
+fn sample_frame_to_alarm_frame_latency_report() {
+    use socketcan::{CanFrame, EmbeddedFrame, Socket, SocketOptions, StandardId};
+    let vcan = Vcan::new("rqd3");
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = vcan_config(
+        dir.path(),
+        &common::unique_prefix("vm4"),
+        vcan.name,
+        &[1],
+        1,
+    );
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    let text = text
+        .replacen("auto_reset = false", "auto_reset = true", 1)
+        .replacen("release_after_s = 30.0", "release_after_s = 0.0", 1)
+        .replacen("lowpass_hz = 25.0\n", "", 1);
+    std::fs::write(&cfg, text).unwrap();
+    let daemon = start_daemon(&cfg, dir.path());
+    let tx = writer(vcan.name);
+    let rx = socketcan::CanSocket::open(vcan.name).unwrap();
+    rx.set_filters(&[socketcan::CanFilter::new(0x080, 0x7FF)])
+        .unwrap();
+    rx.set_read_timeout(Duration::from_millis(50)).unwrap();
+    let codec = vmsupport::codec();
+    let mut lat_us = Vec::new();
+    let mut seq = 0u32;
+    let send = |y: f32, seq: &mut u32| {
+        let s = railquake::types::AccelSample {
+            t_ns: 0,
+            sensor_id: 1,
+            seq: *seq,
+            accel_gal: [0.05 * (*seq % 3) as f32, y, 980.0],
+            status: 0,
+        };
+        *seq += 1;
+        let f = codec.encode_accel(&s).unwrap();
+        tx.write_frame(&CanFrame::new(StandardId::new(f.id).unwrap(), &f.data).unwrap())
+            .unwrap();
+    };
+    // Quiet first, so the sensor votes and the filters settle.
+    for _ in 0..300 {
+        send(0.1, &mut seq);
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    while rx.read_frame().is_ok() {}
+    for _ in 0..200 {
+        let t0 = Instant::now();
+        send(100.0, &mut seq);
+        // The raise of level 0 (state 1) for the section (no train).
+        let deadline = t0 + Duration::from_millis(200);
+        while Instant::now() < deadline {
+            if let Ok(f) = rx.read_frame() {
+                let d = f.data();
+                if d.len() == 8 && d[4] == 0 && d[5] == 1 {
+                    lat_us.push(t0.elapsed().as_secs_f64() * 1e6);
+                    break;
+                }
+            }
+        }
+        for _ in 0..5 {
+            send(0.1, &mut seq);
+            std::thread::sleep(Duration::from_millis(4));
+        }
+    }
+    stop(daemon);
+    lat_us.sort_by(f64::total_cmp);
+    let q = |p: f64| lat_us[((lat_us.len() as f64 - 1.0) * p) as usize];
+    println!(
+        "VM (TCG) sample frame -> brake alarm frame through railquake run: n {} p50 {:.0} us p99 {:.0} us max {:.0} us",
+        lat_us.len(),
+        q(0.5),
+        q(0.99),
+        q(1.0)
+    );
+    assert!(
+        lat_us.len() >= 180,
+        "only {} of 200 spikes raised an alarm frame",
+        lat_us.len()
+    );
 }
