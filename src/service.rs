@@ -653,18 +653,19 @@ impl Hot<'_> {
 }
 
 /// The side thread: logs what the engine decided. Runs until the hot thread drops its sender.
+///
+/// It polls its queue every 2 ms instead of parking in `recv`: a parked receiver makes every
+/// `try_send` on the hot thread pay a futex wake-up (measured: alarm path p50 0.3 µs → 12 µs).
 fn side_loop(rx: Receiver<SideEvent>) {
-    let mut last_mode = Mode::Normal;
     let mut health_logged: u64 = 0;
-    while let Ok(ev) = rx.recv() {
-        match ev {
-            SideEvent::Action(a) => log_action(&a, &mut health_logged),
-            SideEvent::Status(s) => {
-                if s.mode != last_mode {
-                    last_mode = s.mode;
-                }
+    loop {
+        match rx.try_recv() {
+            Ok(SideEvent::Action(a)) => log_action(&a, &mut health_logged),
+            Ok(SideEvent::Status(s)) => {
                 tracing::trace!(mode = ?s.mode, healthy = s.healthy_sensors, alarms = s.active_alarms, "heartbeat");
             }
+            Err(std::sync::mpsc::TryRecvError::Empty) => std::thread::sleep(Duration::from_millis(2)),
+            Err(std::sync::mpsc::TryRecvError::Disconnected) => return,
         }
     }
 }
