@@ -20,7 +20,7 @@ use crate::io::can::{CanCodec, CanInput, CanIoError, CanOutput, SeqWidener};
 use crate::io::ice::{self, DaemonPorts, IceError, Input, Qos, ServiceNames};
 use crate::io::input::{InputEvent, InputSource};
 use crate::io::payload;
-use crate::types::{AlarmState, Mode, TimeNs};
+use crate::types::{AlarmState, TimeNs};
 
 /// A failure of the daemon.
 #[derive(Debug, thiserror::Error)]
