@@ -478,3 +478,49 @@ fn offline_replay_reproduces_time_driven_decisions_exactly() {
         .collect();
     assert_eq!(live, replayed);
 }
+
+#[test]
+fn offline_replay_uses_the_recorded_eat_table_and_checks_its_hash() {
+    // A table given in the config: EAT(300 km/h) = 50 − 20·300/400 = 35 Gal.
+    let table = "source = \"table\"\ntable = [\n  { speed_kmh = 0.0, eat_gal = 50.0 },\n  { speed_kmh = 400.0, eat_gal = 30.0 },\n]";
+    let cfg = record_support::test_config_with(&[("source = \"paper\"", table)]);
+    let record_with = |eat_json: Option<String>| {
+        let dir = tempdir();
+        let mut settings = RecorderSettings::from_config(&cfg, "test", T0);
+        settings.dir = dir.path().to_owned();
+        if let Some(j) = eat_json {
+            settings.metadata.eat_json = j;
+        }
+        let (handle, thread) = Recorder::spawn(settings).unwrap();
+        let quake = Quake {
+            start_s: 1.5,
+            dur_s: 2.0,
+            amp_gal: 60.0,
+        };
+        run(&cfg, T0, 9.0, Some(300.0), &[quake], &mut |m| {
+            handle.send(m)
+        });
+        handle.send(RecordMsg::Shutdown);
+        let files = thread.join().unwrap().files;
+        (dir, files)
+    };
+    let (_dir, files) = record_with(None);
+    let r = replay::replay_file(&files[0]).unwrap();
+    assert!(r.all_identical, "{:?}", r.mismatches);
+    let brake = r
+        .replayed_alarms
+        .iter()
+        .find(|a| a.level == 0 && a.state == 1)
+        .unwrap();
+    assert_eq!(brake.threshold_gal, 35.0);
+
+    // A recorded table whose points do not match its hash is refused, not silently replaced.
+    let mut tampered = cfg.eat_json();
+    tampered["points"][0]["eat_gal"] = serde_json::json!(45.0);
+    let (_dir2, files2) = record_with(Some(tampered.to_string()));
+    let err = replay::replay_file(&files2[0]).unwrap_err().to_string();
+    assert!(
+        err.contains("metadata `eat.table_json`") && err.contains("hash"),
+        "{err}"
+    );
+}

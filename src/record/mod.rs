@@ -93,6 +93,18 @@ pub enum RecordError {
         #[source]
         source: crate::config::ConfigError,
     },
+    /// A metadata value does not parse or contradicts itself.
+    #[error("{path}: metadata `{record}.{key}`: {message}")]
+    BadMetadata {
+        /// The file.
+        path: PathBuf,
+        /// Metadata record name.
+        record: &'static str,
+        /// Key.
+        key: &'static str,
+        /// What is wrong.
+        message: String,
+    },
     /// A path holds no episode file.
     #[error("{path}: no episode files (*.mcap or *.mcap.part) found")]
     NoEpisodes {
@@ -280,7 +292,7 @@ impl RecorderSettings {
                 config_hash: cfg.config_hash,
                 config_source: cfg.source_name.clone(),
                 config_text: cfg.text.clone(),
-                eat_json: cfg.eat.to_json().to_string(),
+                eat_json: cfg.eat_json().to_string(),
                 eat_hash: cfg.eat.content_hash(),
                 eat_cache_key: cfg.eat.provenance().cache_key.clone(),
                 site_name: cfg.site_name.clone(),

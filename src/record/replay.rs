@@ -25,6 +25,7 @@ use super::reader::{Decoded, read_episode};
 use super::schema::{self, AlarmMsg};
 use crate::alarm::{Action, Engine};
 use crate::config::Config;
+use crate::eat::{EatSource, EatTable, Provenance};
 use crate::types::{AccelSample, AlarmState, TimeNs, TrainReport};
 
 /// An alarm decision reduced to the fields that must replay identically.
@@ -151,11 +152,17 @@ pub fn replay_file(path: &Path) -> Result<ReplayReport, RecordError> {
             record: schema::META_CONFIG,
             key: "text",
         })?;
-    let cfg = Config::from_toml(text, &format!("<config recorded in {}>", path.display()))
-        .map_err(|source| RecordError::Config {
-            path: path.to_owned(),
-            source,
-        })?;
+    // The recorded table, not a recomputed one: a simulated EAT(V) must not be re-derived (and
+    // the cache may be gone); the config text supplies everything else.
+    let name = format!("<config recorded in {}>", path.display());
+    let cfg = match recorded_eat(&ep)? {
+        Some(eat) => Config::from_toml_with_eat(text, &name, eat),
+        None => Config::from_toml(text, &name),
+    }
+    .map_err(|source| RecordError::Config {
+        path: path.to_owned(),
+        source,
+    })?;
     let num = |key: &'static str| -> Result<u64, RecordError> {
         ep.meta(schema::META_RAILQUAKE, key)
             .and_then(|s| s.parse().ok())
@@ -346,6 +353,50 @@ pub fn replay_file(path: &Path) -> Result<ReplayReport, RecordError> {
         gaps,
         mismatches,
     })
+}
+
+/// The EAT table recorded in the `eat` metadata, checked against its recorded content hash.
+fn recorded_eat(ep: &super::reader::EpisodeData) -> Result<Option<EatTable>, RecordError> {
+    let Some(text) = ep.meta(schema::META_EAT, "table_json") else {
+        return Ok(None);
+    };
+    let bad = |message: String| RecordError::BadMetadata {
+        path: ep.path.clone(),
+        record: schema::META_EAT,
+        key: "table_json",
+        message,
+    };
+    let v: serde_json::Value = serde_json::from_str(text).map_err(|e| bad(e.to_string()))?;
+    let source = match v["source"].as_str() {
+        Some("paper") => EatSource::Paper,
+        Some("table") => EatSource::Table,
+        Some("simulate") => EatSource::Simulate,
+        other => return Err(bad(format!("unknown source {other:?}"))),
+    };
+    let points: Vec<(f64, f64)> = v["points"]
+        .as_array()
+        .ok_or_else(|| bad("no `points`".to_owned()))?
+        .iter()
+        .map(|p| (p["speed_kmh"].as_f64(), p["eat_gal"].as_f64()))
+        .map(|(a, b)| {
+            a.zip(b)
+                .ok_or_else(|| bad("a point lacks speed_kmh or eat_gal".to_owned()))
+        })
+        .collect::<Result<_, _>>()?;
+    let provenance = Provenance {
+        source,
+        description: v["description"].as_str().unwrap_or_default().to_owned(),
+        cache_key: v["cache_key"].as_str().map(str::to_owned),
+    };
+    let table = EatTable::new(&points, provenance).map_err(|e| bad(e.to_string()))?;
+    let hash = format!("{:016x}", table.content_hash());
+    if v["hash"].as_str() != Some(hash.as_str()) {
+        return Err(bad(format!(
+            "the points hash to {hash}, the file says {}",
+            v["hash"]
+        )));
+    }
+    Ok(Some(table))
 }
 
 fn write_text(r: &ReplayReport, out: &mut dyn Write) -> std::io::Result<()> {
