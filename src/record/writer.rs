@@ -399,6 +399,9 @@ struct Rec {
     files: Vec<PathBuf>,
     ring_full_warned: bool,
     dir_error_logged: bool,
+    /// Dropped messages not yet in an ERROR line, and when the last line was written.
+    gap_unlogged: u64,
+    gap_logged_at: Instant,
 }
 
 /// The thread body.
@@ -419,6 +422,10 @@ pub(super) fn run(
         files: Vec::new(),
         ring_full_warned: false,
         dir_error_logged: false,
+        gap_unlogged: 0,
+        gap_logged_at: Instant::now()
+            .checked_sub(Duration::from_secs(2))
+            .unwrap_or_else(Instant::now),
         shared,
         s: settings,
     };
@@ -458,6 +465,7 @@ pub(super) fn run(
         rec.periodic(Instant::now());
     }
     rec.check_gap();
+    rec.log_gaps();
     if let Some(ep) = rec.episode.take() {
         tracing::info!(
             episode_id = ep.id,
@@ -743,22 +751,34 @@ impl Rec {
 
     fn check_gap(&mut self) {
         let dropped = self.shared.dropped_pending.swap(0, Ordering::Relaxed);
-        if dropped == 0 {
+        if dropped > 0 {
+            let total = self.shared.dropped_total.load(Ordering::Relaxed);
+            let g = Entry::Gap(schema::GapMsg {
+                t_ns: self.newest_rx_ns,
+                dropped,
+                dropped_total: total,
+            });
+            self.push_ring(g);
+            self.write_live(&g);
+            self.gap_unlogged += dropped;
+        }
+        // One ERROR line per second at most under sustained overload (every hole has its record).
+        if self.gap_unlogged > 0 && self.gap_logged_at.elapsed() >= Duration::from_secs(1) {
+            self.log_gaps();
+        }
+    }
+
+    fn log_gaps(&mut self) {
+        if self.gap_unlogged == 0 {
             return;
         }
-        let total = self.shared.dropped_total.load(Ordering::Relaxed);
         tracing::error!(
-            dropped,
-            dropped_total = total,
-            "recorder queue full: messages dropped; a /gap record marks the hole (alarms are not affected)"
+            dropped = self.gap_unlogged,
+            dropped_total = self.shared.dropped_total.load(Ordering::Relaxed),
+            "recorder queue full: messages dropped; /gap records mark the holes (alarms are not affected)"
         );
-        let g = Entry::Gap(schema::GapMsg {
-            t_ns: self.newest_rx_ns,
-            dropped,
-            dropped_total: total,
-        });
-        self.push_ring(g);
-        self.write_live(&g);
+        self.gap_unlogged = 0;
+        self.gap_logged_at = Instant::now();
     }
 
     fn close_episode(&mut self, mut ep: Episode) {
