@@ -664,7 +664,9 @@ fn side_loop(rx: Receiver<SideEvent>) {
             Ok(SideEvent::Status(s)) => {
                 tracing::trace!(mode = ?s.mode, healthy = s.healthy_sensors, alarms = s.active_alarms, "heartbeat");
             }
-            Err(std::sync::mpsc::TryRecvError::Empty) => std::thread::sleep(Duration::from_millis(2)),
+            Err(std::sync::mpsc::TryRecvError::Empty) => {
+                std::thread::sleep(Duration::from_millis(2))
+            }
             Err(std::sync::mpsc::TryRecvError::Disconnected) => return,
         }
     }

@@ -859,3 +859,89 @@ proptest! {
         prop_assert!(e.threshold_gal(2).unwrap() <= e.threshold_gal(1).unwrap());
     }
 }
+
+/// One arbitrary input for the robustness property.
+#[derive(Debug, Clone)]
+enum AnyInput {
+    Sample {
+        dt_ns: u64,
+        sensor_id: u32,
+        seq: u32,
+        t_offset_ns: i64,
+        a: [f32; 3],
+        status: u32,
+    },
+    Train {
+        dt_ns: u64,
+        train_id: u32,
+        speed_kmh: f32,
+        flags: u32,
+    },
+    Tick {
+        dt_ns: u64,
+    },
+    Reset,
+}
+
+fn any_f32() -> impl Strategy<Value = f32> {
+    prop_oneof![
+        -200.0f32..200.0,
+        Just(f32::NAN),
+        Just(f32::INFINITY),
+        Just(f32::NEG_INFINITY),
+        Just(f32::MAX),
+        Just(-1.0e6f32),
+    ]
+}
+
+fn any_input() -> impl Strategy<Value = AnyInput> {
+    prop_oneof![
+        6 => (0u64..50_000_000, 0u32..6, 0u32..40, -2_000_000_000i64..2_000_000_000, [any_f32(), any_f32(), any_f32()], 0u32..16)
+            .prop_map(|(dt_ns, sensor_id, seq, t_offset_ns, a, status)| AnyInput::Sample { dt_ns, sensor_id, seq, t_offset_ns, a, status }),
+        2 => (0u64..500_000_000, 0u32..20, any_f32(), 0u32..8)
+            .prop_map(|(dt_ns, train_id, speed_kmh, flags)| AnyInput::Train { dt_ns, train_id, speed_kmh, flags }),
+        1 => (0u64..3_000_000_000).prop_map(|dt_ns| AnyInput::Tick { dt_ns }),
+        1 => Just(AnyInput::Reset),
+    ]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 300, ..ProptestConfig::default() })]
+
+    /// Any input sequence — NaN, infinities, absurd values, unknown sensors, random sequence numbers
+    /// and timestamps, random train reports — never panics, and the status stays consistent.
+    #[test]
+    fn arbitrary_inputs_never_panic(inputs in proptest::collection::vec(any_input(), 1..400)) {
+        let cfg = config(&[("max_trains = 16", "max_trains = 4")]);
+        let mut e = Engine::new(&cfg, T0, 1);
+        let mut now = T0;
+        for inp in inputs {
+            match inp {
+                AnyInput::Sample { dt_ns, sensor_id, seq, t_offset_ns, a, status } => {
+                    now += dt_ns;
+                    let t_ns = now.saturating_add_signed(t_offset_ns);
+                    e.handle_sample(now, &AccelSample { t_ns, sensor_id, seq, accel_gal: a, status });
+                }
+                AnyInput::Train { dt_ns, train_id, speed_kmh, flags } => {
+                    now += dt_ns;
+                    e.handle_train(now, &TrainReport { t_ns: now, position_m: 0.0, train_id, speed_kmh, flags });
+                }
+                AnyInput::Tick { dt_ns } => {
+                    now += dt_ns;
+                    e.handle_tick(now);
+                }
+                AnyInput::Reset => e.handle_reset(now),
+            }
+            while let Some(a) = e.poll_action() {
+                if let Action::Alarm { alarm, .. } = a {
+                    prop_assert!(alarm.threshold_gal.is_finite() && alarm.threshold_gal > 0.0);
+                    prop_assert!(alarm.pga_gal.is_finite());
+                }
+            }
+            let st = e.status(now);
+            prop_assert!(st.healthy_sensors <= st.configured_sensors);
+            prop_assert!(st.trains_in_zone <= 4);
+            prop_assert_eq!(st.mode == Mode::Failed, st.healthy_sensors == 0);
+        }
+    }
+}
