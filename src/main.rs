@@ -180,7 +180,7 @@ fn real_main(cli: Cli) -> Result<(), Failure> {
             let mut out = std::io::stdout().lock();
             let file = std::path::Path::new(&args.source);
             let report = railquake::record::replay::offline(file, &mut out, args.json)?;
-            if report.raises_identical {
+            if report.raises_match {
                 Ok(())
             } else {
                 Err(anyhow::anyhow!(

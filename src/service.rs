@@ -472,7 +472,7 @@ impl RecorderGuard {
                 }
             }
             Err(e) => {
-                tracing::error!(error = %e, "episode recovery failed; leftover .part files stay")
+                tracing::error!(error = %crate::record::error_chain(&e), "episode recovery failed; leftover .part files stay")
             }
         }
         let settings =
@@ -481,7 +481,7 @@ impl RecorderGuard {
             Ok(r) => RecorderGuard(Some(r)),
             Err(e) => {
                 // Recording is not worth failing the alarm path for.
-                tracing::error!(error = %e, "episode recorder not started: episodes will not be recorded");
+                tracing::error!(error = %crate::record::error_chain(&e), "episode recorder not started: episodes will not be recorded");
                 RecorderGuard(None)
             }
         }
@@ -500,7 +500,7 @@ impl Drop for RecorderGuard {
                 Ok(s) => {
                     tracing::info!(files = s.files.len(), stats = ?s.stats, "episode recorder stopped")
                 }
-                Err(e) => tracing::error!(error = %e, "episode recorder failed"),
+                Err(e) => tracing::error!(error = %crate::record::error_chain(&e), "episode recorder failed"),
             }
         }
     }

@@ -74,6 +74,7 @@ fn demo_leaves_an_episode_that_inspect_and_replay_read() {
     );
     let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(r["raises_identical"], true);
+    assert_eq!(r["raises_match"], true);
     // The demo daemon starts shortly before the quake, well within pre_s (10 s).
     assert_eq!(r["covers_engine_start"], true);
     assert_eq!(r["all_identical"], true);

@@ -377,6 +377,7 @@ fn offline_replay_after_a_long_run_raises_the_same_alarms() {
     let r = replay::offline(&files[0], &mut json, true).unwrap();
     let v: serde_json::Value = serde_json::from_slice(&json).unwrap();
     assert_eq!(v["raises_identical"], r.raises_identical);
+    assert!(r.raises_match, "{:?}", r.mismatches);
     assert!(!r.covers_engine_start);
     let rec: Vec<_> = r.recorded_alarms.iter().filter(|a| a.state == 1).collect();
     let rep: Vec<_> = r.replayed_alarms.iter().filter(|a| a.state == 1).collect();

@@ -40,7 +40,7 @@ use crate::types::{AccelSample, Status, TimeNs, TrainReport};
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
     /// A file or directory operation failed.
-    #[error("{op} {path}: {source}")]
+    #[error("{op} {path}")]
     Io {
         /// What was attempted (`create`, `read`, `rename`, ...).
         op: &'static str,
@@ -51,7 +51,7 @@ pub enum RecordError {
         source: std::io::Error,
     },
     /// The MCAP library refused to read or write.
-    #[error("MCAP {op} {path}: {source}")]
+    #[error("MCAP {op} {path}")]
     Mcap {
         /// What was attempted.
         op: &'static str,
@@ -62,7 +62,7 @@ pub enum RecordError {
         source: mcap::McapError,
     },
     /// A message did not decode as the JSON its channel promises.
-    #[error("{path}: message {index} on {topic} is not valid JSON for its channel: {source}")]
+    #[error("{path}: message {index} on {topic} is not valid JSON for its channel")]
     Json {
         /// The file.
         path: PathBuf,
@@ -85,7 +85,7 @@ pub enum RecordError {
         key: &'static str,
     },
     /// The recorded config no longer validates.
-    #[error("{path}: the recorded config does not validate: {source}")]
+    #[error("{path}: the recorded config does not validate")]
     Config {
         /// The file.
         path: PathBuf,
@@ -120,14 +120,27 @@ pub enum RecordError {
         message: String,
     },
     /// Writing the output failed.
-    #[error("writing output: {0}")]
+    #[error("writing output")]
     Output(#[source] std::io::Error),
     /// The recorder thread could not be started.
-    #[error("cannot start the recorder thread: {0}")]
+    #[error("cannot start the recorder thread")]
     Spawn(#[source] std::io::Error),
     /// The recorder thread panicked.
     #[error("the recorder thread panicked: {0}")]
     Panicked(String),
+}
+
+/// An error and all its sources on one line (`a: b: c`), for logs. The error types here keep
+/// their causes out of their own message (`{:#}` in `main` prints the chain once).
+pub fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut s = e.to_string();
+    let mut cur = e.source();
+    while let Some(c) = cur {
+        s.push_str(": ");
+        s.push_str(&c.to_string());
+        cur = c.source();
+    }
+    s
 }
 
 /// One message to the recorder. `Copy` and fixed size, so sending it never allocates.

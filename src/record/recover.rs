@@ -88,8 +88,9 @@ pub fn recover_dir(dir: &Path) -> Result<RecoveryReport, RecordError> {
         match recover_file(&p) {
             Ok(r) => report.files.push(r),
             Err(e) => {
+                let e = super::error_chain(&e);
                 tracing::error!(file = %p.display(), error = %e, "episode file cannot be recovered; left in place");
-                report.failed.push((p, e.to_string()));
+                report.failed.push((p, e));
             }
         }
     }

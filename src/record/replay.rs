@@ -63,6 +63,18 @@ impl AlarmDecision {
         }
     }
 
+    /// The same decision apart from the PGA value (what a replay that cannot reproduce the live
+    /// filter state must still match).
+    fn same_decision(&self, o: &AlarmDecision) -> bool {
+        self.episode_id == o.episode_id
+            && self.train_id == o.train_id
+            && self.level == o.level
+            && self.state == o.state
+            && self.sample_t_ns == o.sample_t_ns
+            && self.sensor_id == o.sensor_id
+            && self.threshold_gal.to_bits() == o.threshold_gal.to_bits()
+    }
+
     fn identical(&self, o: &AlarmDecision) -> bool {
         self.episode_id == o.episode_id
             && self.train_id == o.train_id
@@ -106,6 +118,10 @@ pub struct ReplayReport {
     pub raises_identical: bool,
     /// All changes (raises and clears) identical.
     pub all_identical: bool,
+    /// The verdict: when the file covers the engine start, `raises_identical`; otherwise the same
+    /// raises (train, level, state, sample time, sensor, threshold) with PGA allowed to differ
+    /// (the live filters had history the file does not hold; see `max_pga_difference_gal`).
+    pub raises_match: bool,
     /// Raises that differ only in PGA, and by how much at most, Gal.
     pub max_pga_difference_gal: f64,
     /// `/gap` records in the file: inputs the recorder dropped, so the replay cannot be exact.
@@ -322,6 +338,8 @@ pub fn replay_file(path: &Path) -> Result<ReplayReport, RecordError> {
         same
     };
     let raises_identical = compare(&rec_r, &rep_r, "raise", &mut mismatches, &mut max_pga_diff);
+    let same_decisions =
+        rec_r.len() == rep_r.len() && rec_r.iter().zip(&rep_r).all(|(a, b)| a.same_decision(b));
     let mut ignored = Vec::new();
     let all_identical = raises_identical
         && compare(
@@ -349,6 +367,11 @@ pub fn replay_file(path: &Path) -> Result<ReplayReport, RecordError> {
         replayed_alarms: replayed,
         raises_identical,
         all_identical,
+        raises_match: if covers_engine_start {
+            raises_identical
+        } else {
+            same_decisions
+        },
         max_pga_difference_gal: max_pga_diff,
         gaps,
         mismatches,
@@ -500,6 +523,13 @@ fn write_text(r: &ReplayReport, out: &mut dyn Write) -> std::io::Result<()> {
             "DIFFERENT"
         }
     )?;
+    if !r.covers_engine_start && !r.raises_identical && r.raises_match {
+        writeln!(
+            out,
+            "  the same raises at the same samples; PGA differs by up to {:.4} Gal (filter history before the file)",
+            r.max_pga_difference_gal
+        )?;
+    }
     writeln!(
         out,
         "  all alarm changes (raises and clears): {}",

@@ -366,14 +366,7 @@ impl EpisodeFile {
 
 /// An error with its sources (the mcap crate's I/O error hides the OS error in its source).
 fn chain(e: &dyn std::error::Error) -> String {
-    let mut s = e.to_string();
-    let mut cur = e.source();
-    while let Some(c) = cur {
-        s.push_str(": ");
-        s.push_str(&c.to_string());
-        cur = c.source();
-    }
-    s
+    super::error_chain(e)
 }
 
 /// `20261212T081530Z` for a time in ns since the UNIX epoch.
@@ -809,7 +802,7 @@ impl Rec {
             match super::recover::recover_file(&part) {
                 Ok(r) => tracing::info!(from = %part.display(), to = ?r.to, messages = r.messages,
                     "abandoned episode file recovered"),
-                Err(e) => tracing::error!(file = %part.display(), error = %e,
+                Err(e) => tracing::error!(file = %part.display(), error = %chain(&e),
                     "abandoned episode file could not be recovered now; recover_dir will retry on the next start"),
             }
         }
@@ -836,7 +829,7 @@ impl Rec {
                     .files_deleted
                     .fetch_add(deleted.len() as u64, Ordering::Relaxed);
             }
-            Err(e) => tracing::error!(error = %e, "retention could not be applied"),
+            Err(e) => tracing::error!(error = %chain(&e), "retention could not be applied"),
         }
     }
 }
