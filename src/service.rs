@@ -500,7 +500,9 @@ impl Drop for RecorderGuard {
                 Ok(s) => {
                     tracing::info!(files = s.files.len(), stats = ?s.stats, "episode recorder stopped")
                 }
-                Err(e) => tracing::error!(error = %crate::record::error_chain(&e), "episode recorder failed"),
+                Err(e) => {
+                    tracing::error!(error = %crate::record::error_chain(&e), "episode recorder failed")
+                }
             }
         }
     }
