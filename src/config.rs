@@ -219,7 +219,13 @@ pub mod raw {
         pub faulty_after_rejects: i64,
         pub recover_after_good_samples: i64,
         pub max_time_jump_s: f64,
+        /// Optional so that episodes recorded before the key existed still replay.
+        #[serde(default = "default_startup_grace_s")]
         pub startup_grace_s: f64,
+    }
+
+    fn default_startup_grace_s() -> f64 {
+        10.0
     }
 
     #[derive(Debug, Deserialize)]
