@@ -1,0 +1,135 @@
+//! The `railquake simulate` subcommands end to end on the default config and on
+//! `../shared/records` files: output keys, CSV headers and exit codes (issue 3, item 8).
+
+use std::process::Command;
+
+fn railquake(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_railquake"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn modes_json_has_the_stable_keys() {
+    let o = railquake(&["simulate", "modes", "--json"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let modes = v["modes"].as_array().unwrap();
+    assert!(!modes.is_empty());
+    for m in modes {
+        assert!(m["freq_hz"].as_f64().unwrap() > 0.0);
+        assert!(
+            ["vertical", "lateral", "torsional", "longitudinal", "pier"]
+                .contains(&m["kind"].as_str().unwrap())
+        );
+        assert!(m["span"].as_u64().unwrap() >= 1);
+    }
+    let first_vertical = modes.iter().find(|m| m["kind"] == "vertical").unwrap()["freq_hz"]
+        .as_f64()
+        .unwrap();
+    assert!((3.03..7.09).contains(&first_vertical));
+    assert!((v["girder_mass_per_m_kg"].as_f64().unwrap() - 34_360.0).abs() < 1.0);
+}
+
+#[test]
+fn irregularity_csv_has_header_and_rows() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("profile.csv");
+    let o = railquake(&[
+        "simulate",
+        "irregularity",
+        "--length-m",
+        "50",
+        "--seed",
+        "3",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(&out).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(
+        lines.next().unwrap(),
+        "s_m,vertical_m,alignment_m,cross_level_rad,gauge_m"
+    );
+    let rows: Vec<&str> = lines.collect();
+    assert_eq!(rows.len(), 201);
+    assert!(rows[4].starts_with("1.000,"));
+    assert_eq!(rows[4].split(',').count(), 5);
+}
+
+/// A short El Centro run (horizontal and vertical components, 0.1 g) through the CLI: the JSON has
+/// the issue's keys and the history CSV has rows.
+#[test]
+fn run_json_with_el_centro() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("run.csv");
+    let o = railquake(&[
+        "simulate",
+        "run",
+        "--speed-kmh",
+        "350",
+        "--pga-gal",
+        "98.1",
+        "--record",
+        "../shared/records/elcentro_1940/RSN6_IMPVALL.I_I-ELC180-hor1.AT2",
+        "--vertical",
+        "../shared/records/elcentro_1940/RSN6_IMPVALL.I_I-ELC-UP.AT2",
+        "--duration-s",
+        "0.5",
+        "--json",
+        "--out",
+        csv.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    for k in [
+        "speed_kmh",
+        "pga_gal",
+        "record",
+        "max_qp",
+        "max_lateral_force_kn",
+        "max_body_lat_acc_g",
+        "max_unloading_ratio",
+        "max_midspan_deflection_mm",
+        "static_wheel_load_kn",
+        "steps",
+        "wall_s",
+    ] {
+        assert!(!v[k].is_null(), "missing {k}");
+    }
+    assert_eq!(v["steps"].as_u64().unwrap(), 5000);
+    let text = std::fs::read_to_string(&csv).unwrap();
+    assert!(text.starts_with("t_s,ground_lat_gal,"));
+    assert!(text.lines().count() > 400);
+}
+
+#[test]
+fn bad_usage_exits_with_2() {
+    let o = railquake(&[
+        "simulate",
+        "run",
+        "--speed-kmh",
+        "100",
+        "--pga-gal",
+        "50",
+        "--record",
+        "synthetic:nosuch",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("nosuch"));
+    let o = railquake(&[
+        "simulate",
+        "run",
+        "--speed-kmh",
+        "100",
+        "--pga-gal",
+        "50",
+        "--record",
+        "../shared/records/missing.AT2",
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    let o = railquake(&["simulate", "--model", "/nonexistent", "modes"]);
+    assert_ne!(o.status.code(), Some(0));
+}
