@@ -2,8 +2,11 @@
 //! EN 1991-2 window, a moving constant force against Frýba's series, and a sprung mass crossing a
 //! span (Biggs / Yang & Yau 1997) against a high-accuracy modal solution.
 
+// Helpers outside #[test] functions may unwrap too: a panic there is a failed test.
+#![allow(clippy::unwrap_used)]
+
 use railquake::sim::bridge::{BridgeModel, BridgeParams, ModeKind};
-use railquake::sim::integrator::zhai_predict;
+use railquake::sim::integrator::Zhai;
 
 fn default_bridge() -> BridgeParams {
     let text = std::fs::read_to_string("config/model/bridge.toml").unwrap();
@@ -164,7 +167,12 @@ fn moving_force_daf_matches_fryba() {
         let w = b.omega().to_vec();
         for k in 0..=n {
             if k > 0 {
-                zhai_predict(&mut q, &mut qd, &qa, &qap, dt, 0.5, 0.5, k == 1);
+                Zhai {
+                    dt,
+                    psi: 0.5,
+                    phi: 0.5,
+                }
+                .predict(&mut q, &mut qd, &qa, &qap, k == 1);
             }
             b.modal_to_field(&q, &mut field);
             best = best.max(-field[mid]);
@@ -285,8 +293,18 @@ fn sprung_mass_matches_high_accuracy_modal_solution() {
     let (mut max_err_d, mut peak_d, mut max_err_a, mut peak_a) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
     for k in 0..=steps {
         if k > 0 {
-            zhai_predict(&mut q, &mut qd, &qa, &qap, dt, 0.5, 0.5, k == 1);
-            zhai_predict(&mut zv, &mut vv, &av, &avp, dt, 0.5, 0.5, k == 1);
+            Zhai {
+                dt,
+                psi: 0.5,
+                phi: 0.5,
+            }
+            .predict(&mut q, &mut qd, &qa, &qap, k == 1);
+            Zhai {
+                dt,
+                psi: 0.5,
+                phi: 0.5,
+            }
+            .predict(&mut zv, &mut vv, &av, &avp, k == 1);
         }
         b.modal_to_field(&q, &mut field);
         let x = (v * dt * k as f64).min(l - 1e-9);

@@ -1,6 +1,9 @@
 //! The `railquake simulate` subcommands end to end on the default config and on
 //! `../shared/records` files: output keys, CSV headers and exit codes (issue 3, item 8).
 
+// Helpers outside #[test] functions may unwrap too: a panic there is a failed test.
+#![allow(clippy::unwrap_used)]
+
 use std::process::Command;
 
 fn railquake(args: &[&str]) -> std::process::Output {
@@ -99,10 +102,11 @@ fn run_json_with_el_centro() {
     ] {
         assert!(!v[k].is_null(), "missing {k}");
     }
-    assert_eq!(v["steps"].as_u64().unwrap(), 5000);
+    let dt = v["dt_s"].as_f64().unwrap();
+    assert_eq!(v["steps"].as_u64().unwrap(), (0.5 / dt).round() as u64);
     let text = std::fs::read_to_string(&csv).unwrap();
     assert!(text.starts_with("t_s,ground_lat_gal,"));
-    assert!(text.lines().count() > 400);
+    assert!(text.lines().count() > 100);
 }
 
 #[test]

@@ -1,6 +1,9 @@
 //! Ground-motion readers on the real records of `../shared/records` (PGA values from its README,
 //! computed there from the files with g = 980.665 cm/s²), and the synthetic generator.
 
+// Helpers outside #[test] functions may unwrap too: a panic there is a failed test.
+#![allow(clippy::unwrap_used)]
+
 use std::path::Path;
 
 use railquake::sim::ground::{load_record, synthetic};

@@ -1,7 +1,10 @@
 //! Validation of the time integrators on a single degree of freedom against the closed-form
 //! solutions (Chopra, Dynamics of Structures, §2.2 free damped vibration and §3.1 harmonic forcing).
 
-use railquake::sim::integrator::{Newmark, zhai_predict};
+// Helpers outside #[test] functions may unwrap too: a panic there is a failed test.
+#![allow(clippy::unwrap_used)]
+
+use railquake::sim::integrator::{Newmark, Zhai};
 
 const W: f64 = 2.0 * std::f64::consts::PI; // 1 Hz
 
@@ -28,7 +31,7 @@ fn newmark_free_damped_matches_closed_form() {
     let mut a = -k * x / m;
     let mut worst = 0.0f64;
     for i in 1..=1000 {
-        (x, v, a) = nm.sdof_step(m, c, k, x, v, a, 0.0);
+        (x, v, a) = nm.sdof_step((m, c, k), (x, v, a), 0.0);
         worst = worst.max((x - free_exact(i as f64 * dt, zeta)).abs());
     }
     assert!(worst < 5e-3, "max error {worst}");
@@ -47,7 +50,7 @@ fn newmark_forced_matches_closed_form() {
     let mut peak = 0.0f64;
     for i in 1..=1000 {
         let t = i as f64 * dt;
-        (x, v, a) = nm.sdof_step(m, c, k, x, v, a, (bw * t).sin());
+        (x, v, a) = nm.sdof_step((m, c, k), (x, v, a), (bw * t).sin());
         let e = forced_exact(t, bw);
         peak = peak.max(e.abs());
         worst = worst.max((x - e).abs());
@@ -67,7 +70,12 @@ fn zhai_free_damped_matches_closed_form() {
     let mut ap = a;
     let mut worst = 0.0f64;
     for i in 1..=1000 {
-        zhai_predict(&mut x, &mut v, &a, &ap, dt, 0.5, 0.5, i == 1);
+        Zhai {
+            dt,
+            psi: 0.5,
+            phi: 0.5,
+        }
+        .predict(&mut x, &mut v, &a, &ap, i == 1);
         ap = a;
         a = [acc(x[0], v[0])];
         worst = worst.max((x[0] - free_exact(i as f64 * dt, zeta)).abs());
@@ -86,7 +94,12 @@ fn zhai_stability_limit() {
         let mut a = [-w2];
         let mut ap = a;
         for i in 1..=20_000 {
-            zhai_predict(&mut x, &mut v, &a, &ap, dt, 0.5, 0.5, i == 1);
+            Zhai {
+                dt,
+                psi: 0.5,
+                phi: 0.5,
+            }
+            .predict(&mut x, &mut v, &a, &ap, i == 1);
             ap = a;
             a = [-w2 * x[0]];
             if x[0].abs() > 1e3 {

@@ -1,5 +1,8 @@
 //! Validation of the track irregularity generator against the German spectra (model.md §2).
 
+// Helpers outside #[test] functions may unwrap too: a panic there is a failed test.
+#![allow(clippy::unwrap_used)]
+
 use railquake::sim::irregularity::{IrregularityParams, Profile, Spectrum, analytic_rms, psd};
 
 fn params(spectrum: Spectrum, lo: f64, hi: f64) -> IrregularityParams {

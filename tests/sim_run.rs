@@ -1,5 +1,8 @@
 //! Consistency and sanity checks of complete coupled runs (issue 3, "Validation"; model.md §5.4, §8).
 
+// Helpers outside #[test] functions may unwrap too: a panic there is a failed test.
+#![allow(clippy::unwrap_used)]
+
 use std::path::Path;
 
 use railquake::sim::engine::Simulator;
@@ -211,7 +214,7 @@ fn golden_digest_is_bit_identical() {
     assert_eq!(railquake::sim::SIM_MODEL_VERSION, 1);
 }
 
-const GOLDEN: u64 = 0x87fe_be76_7957_ea67;
+const GOLDEN: u64 = 0x6144_48d6_fd08_c637;
 
 fn with_vehicle_value(key: &str, value: &str) -> Result<Model, SimError> {
     let dir = Path::new("config/model");

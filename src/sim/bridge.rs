@@ -148,7 +148,10 @@ impl BridgeParams {
             "girder.secondary_polar_inertia_kg_m2_per_m",
             g.secondary_polar_inertia_kg_m2_per_m,
         )?;
-        if g.elements_per_span < 2 || g.elements_per_span % 2 != 0 || g.elements_per_span > 64 {
+        if g.elements_per_span < 2
+            || !g.elements_per_span.is_multiple_of(2)
+            || g.elements_per_span > 64
+        {
             return Err(SimError::config(
                 file,
                 "girder.elements_per_span",
@@ -370,6 +373,33 @@ fn add_spring(k: &mut DMatrix<f64>, row: &[(usize, f64)], kk: f64) {
     }
 }
 
+/// Dot products of one row with N vectors, in four lanes each so the compiler can vectorise them
+/// (the lane order is fixed, so results are reproducible).
+#[inline]
+#[allow(clippy::needless_range_loop)] // Lane-indexed loops are what the vectoriser needs.
+fn dots<const N: usize>(row: &[f64], v: &[&[f64]; N]) -> [f64; N] {
+    let n = row.len();
+    let mut acc = [[0.0f64; 4]; N];
+    let chunks = n / 4;
+    for k in 0..chunks {
+        for (j, vj) in v.iter().enumerate() {
+            for l in 0..4 {
+                let i = 4 * k + l;
+                acc[j][l] += row[i] * vj[i];
+            }
+        }
+    }
+    let mut out = [0.0f64; N];
+    for j in 0..N {
+        let mut r = (acc[j][0] + acc[j][1]) + (acc[j][2] + acc[j][3]);
+        for i in 4 * chunks..n {
+            r += row[i] * v[j][i];
+        }
+        out[j] = r;
+    }
+    out
+}
+
 /// Hermite shape functions of an element of length `l` at ξ ∈ [0, 1] for `[v1, v1', v2, v2']`.
 #[inline]
 pub fn hermite(xi: f64, l: f64) -> [f64; 4] {
@@ -547,7 +577,7 @@ impl BridgeModel {
         let free: Vec<usize> = (0..n)
             .filter(|&d| {
                 let node = d / 6;
-                !(node >= girder_nodes && (node - girder_nodes) % (npe + 1) == 0)
+                !(node >= girder_nodes && (node - girder_nodes).is_multiple_of(npe + 1))
             })
             .collect();
         let nf = free.len();
@@ -779,6 +809,52 @@ impl BridgeModel {
         for (r, o) in out.iter_mut().enumerate() {
             let row = &self.phi_deck[r * nm..(r + 1) * nm];
             *o = row.iter().zip(q).map(|(a, b)| a * b).sum();
+        }
+    }
+
+    /// Physical fields from modal coordinates, `fields[i][row] = Σ φ[row][n]·modal[i][n]`, for the
+    /// field rows in `rows` only (the spans under the train); other rows are left as they are.
+    pub fn modal_to_fields<const N: usize>(
+        &self,
+        modal: [&[f64]; N],
+        fields: [&mut [f64]; N],
+        rows: std::ops::Range<usize>,
+    ) {
+        let nm = self.omega.len();
+        for r in rows {
+            let row = &self.phi_deck[r * nm..(r + 1) * nm];
+            let d = dots(row, &modal);
+            for i in 0..N {
+                fields[i][r] = d[i];
+            }
+        }
+    }
+
+    /// One field row from modal coordinates.
+    #[inline]
+    pub fn modal_row(&self, q: &[f64], row: usize) -> f64 {
+        let nm = self.omega.len();
+        self.phi_deck[row * nm..(row + 1) * nm]
+            .iter()
+            .zip(q)
+            .map(|(a, b)| a * b)
+            .sum()
+    }
+
+    /// The field rows of spans `first..=last` (0-based, clamped to the bridge).
+    pub fn span_rows(&self, first: usize, last: usize) -> std::ops::Range<usize> {
+        let per_span = (self.elements_per_span + 1) * FIELD_ROWS_PER_NODE;
+        let last = last.min(self.span_count - 1);
+        let first = first.min(last);
+        first * per_span..(last + 1) * per_span
+    }
+
+    /// The span index (0-based, clamped) at position `x_m`.
+    pub fn span_at(&self, x_m: f64) -> usize {
+        if x_m <= 0.0 {
+            0
+        } else {
+            ((x_m / self.span_length_m) as usize).min(self.span_count - 1)
         }
     }
 

@@ -158,17 +158,24 @@ impl CreepUpdate {
 
     /// Advances the tangential deflections `u = [u_x, u_y]` of one wheel with the creepage rates
     /// `rate = [v·ξ_x, v·ξ_y]` and returns the creep forces `[F_x, F_y]` on the wheel under normal
-    /// load `n`. `long_ratio` is f11/f22.
+    /// load `n`. `long_ratio` is f11/f22; `load_ratio_23` is (N/N₀)^{2/3}, which for Hertz contact is
+    /// simply δ/δ₀ (see [`CreepUpdate::load_ratio_23`]).
     #[inline]
-    pub fn step(&self, u: &mut [f64; 2], rate: [f64; 2], n: f64, long_ratio: f64) -> [f64; 2] {
+    pub fn step_scaled(
+        &self,
+        u: &mut [f64; 2],
+        rate: [f64; 2],
+        n: f64,
+        long_ratio: f64,
+        load_ratio_23: f64,
+    ) -> [f64; 2] {
         if n <= 0.0 {
             *u = [0.0, 0.0];
             return [0.0, 0.0];
         }
         u[0] = self.decay * u[0] + self.gain * rate[0];
         u[1] = self.decay * u[1] + self.gain * rate[1];
-        let s = (n / self.n0).cbrt();
-        let kt = self.k_t0 * s * s;
+        let kt = self.k_t0 * load_ratio_23;
         let mut f = [-kt * long_ratio * u[0], -kt * u[1]];
         let mag = (f[0] * f[0] + f[1] * f[1]).sqrt();
         let limit = self.mu * n;
@@ -180,6 +187,25 @@ impl CreepUpdate {
             f[1] *= scale;
         }
         f
+    }
+}
+
+impl CreepUpdate {
+    /// Advances one wheel's creep state under normal load `n` (computes (N/N₀)^{2/3} itself).
+    pub fn step(&self, u: &mut [f64; 2], rate: [f64; 2], n: f64, long_ratio: f64) -> [f64; 2] {
+        let s = (n.max(0.0) / self.n0).cbrt();
+        self.step_scaled(u, rate, n, long_ratio, s * s)
+    }
+
+    /// (N/N₀)^{2/3} from the Hertz compression: δ/δ₀ with δ₀ = G·N₀^{2/3}.
+    #[inline]
+    pub fn load_ratio_23(&self, delta_m: f64, g: f64) -> f64 {
+        delta_m / (g * self.n0.powf(2.0 / 3.0))
+    }
+
+    /// The reference compression δ₀ = G·N₀^{2/3} for Hertz coefficient `g`.
+    pub fn reference_compression(&self, g: f64) -> f64 {
+        hertz_compression(self.n0, g)
     }
 }
 

@@ -20,7 +20,7 @@ use super::contact::{CreepUpdate, flange_force, hertz_compression, hertz_force, 
 use super::ground::GroundMotion;
 pub use super::indices::{BodyEvent, WheelEvent};
 use super::indices::{MovingMean, Peak};
-use super::integrator::zhai_predict;
+use super::integrator::Zhai;
 use super::irregularity::{HALF_GAUGE_B_M, Profile};
 use super::vehicle::{
     FIRST_WHEELSET, PITCH, ROLL, SLOTS, VEHICLE_SLOTS, VehicleLayout, Y, YAW, Z, apply_force,
@@ -315,6 +315,8 @@ impl Simulator {
     }
 
     /// Runs one scenario.
+    // Indexed loops mirror the vehicle/wheelset/slot numbering of the physics.
+    #[allow(clippy::needless_range_loop)]
     pub fn run(&self, sc: &Scenario) -> Result<RunResult, SimError> {
         let m = &self.model;
         let scen = "scenario";
@@ -334,15 +336,15 @@ impl Simulator {
                 "must lie in [0, 3000]",
             ));
         }
-        if let Some(d) = sc.duration_s {
-            if !(d.is_finite() && d > 0.0) {
-                return Err(SimError::config(
-                    scen,
-                    "duration_s",
-                    d,
-                    "must be greater than 0",
-                ));
-            }
+        if let Some(d) = sc.duration_s
+            && !(d.is_finite() && d > 0.0)
+        {
+            return Err(SimError::config(
+                scen,
+                "duration_s",
+                d,
+                "must be greater than 0",
+            ));
         }
         let gm = match (&sc.ground, sc.pga_gal > 0.0) {
             (Some(g), true) => {
@@ -471,6 +473,7 @@ impl Simulator {
         let con = &m.track.contact;
         let creep_up = CreepUpdate::new(con, speed, dt);
         let long_ratio = con.creep_longitudinal_n / con.creep_lateral_n;
+        let inv_delta_ref = 1.0 / creep_up.reference_compression(self.hertz_g);
         let lambda = con.conicity;
         let k_grav = con.gravitational_stiffness_n_per_m;
         let g_h = self.hertz_g;
@@ -579,39 +582,49 @@ impl Simulator {
             .collect();
         let mut cur_defl = 0.0f64;
 
+        let mut active = 0..0;
         let wall = Instant::now();
-        let psi = integ.psi;
-        let phi = integ.phi;
+        let zhai = Zhai {
+            dt,
+            psi: integ.psi,
+            phi: integ.phi,
+        };
+        let zhai_bridge = Zhai {
+            dt: dt * sub as f64,
+            ..zhai
+        };
         let floor = self.layout.floor_below_body_cg_m;
         let lc = m.vehicle.half_bogie_spacing_m;
         // Step k evaluates forces at time t_start + k·dt; k = 0 is the initial state.
         for k in 0..=n_steps {
             let t = t_start + dt * k as f64;
             if k > 0 {
-                zhai_predict(&mut xv, &mut vv, &av, &av_prev, dt, psi, phi, k == 1);
+                zhai.predict(&mut xv, &mut vv, &av, &av_prev, k == 1);
             }
             let macro_step = k % sub == 0;
             if flexible {
                 if macro_step {
                     if k > 0 {
-                        zhai_predict(
-                            &mut q,
-                            &mut qd,
-                            &qa,
-                            &qa_prev,
-                            dt * sub as f64,
-                            psi,
-                            phi,
-                            k == sub,
-                        );
+                        zhai_bridge.predict(&mut q, &mut qd, &qa, &qa_prev, k == sub);
                     }
-                    self.bridge.modal_to_field(&q, &mut fd);
-                    self.bridge.modal_to_field(&qd, &mut fv);
-                    cur_d.copy_from_slice(&fd);
-                    cur_v.copy_from_slice(&fv);
+                    // Only the spans under the train until the next bridge update are needed.
+                    let x_ahead = x_front(k) + speed * dt * sub as f64 + 1.0;
+                    let x_behind = x_front(k) - ltr - 1.0;
+                    active = if x_ahead < 0.0 || x_behind >= lb {
+                        0..0
+                    } else {
+                        self.bridge
+                            .span_rows(self.bridge.span_at(x_behind), self.bridge.span_at(x_ahead))
+                    };
+                    self.bridge
+                        .modal_to_fields([&q, &qd], [&mut fd, &mut fv], active.clone());
+                    for r in active.clone() {
+                        cur_d[r] = fd[r];
+                        cur_v[r] = fv[r];
+                    }
                 } else {
                     let tau = dt * (k % sub) as f64;
-                    for r in 0..rows {
+                    for r in active.clone() {
                         cur_d[r] = fd[r] + tau * (fv[r] + 0.5 * tau * fa[r]);
                         cur_v[r] = fv[r] + tau * fa[r];
                     }
@@ -658,7 +671,7 @@ impl Simulator {
                         let z_wheel = x[s + Z] + x[s + ROLL] * side * a0;
                         let delta = z_rail - z_wheel;
                         let wheel = i * 8 + ws * 2 + si;
-                        if !(delta < delta_limit) {
+                        if delta.is_nan() || delta >= delta_limit {
                             return Err(SimError::Diverged {
                                 t_s: t,
                                 location: format!(
@@ -683,7 +696,13 @@ impl Simulator {
                         let rate_y = (v[s + Y] - ydot_rail) - speed * x[s + YAW];
                         let rate_x =
                             -side * (speed * lambda * (x[s + Y] - y_track) / r0 + a0 * v[s + YAW]);
-                        let fc = creep_up.step(&mut creep[wheel], [rate_x, rate_y], n, long_ratio);
+                        let fc = creep_up.step_scaled(
+                            &mut creep[wheel],
+                            [rate_x, rate_y],
+                            n,
+                            long_ratio,
+                            delta * inv_delta_ref,
+                        );
                         // Gravitational stiffness: the lateral resultant of the normal forces on the
                         // profiled treads, lumped and proportional to this wheel's share of the load.
                         let f_grav = -0.5 * k_grav * (n / p0) * (x[s + Y] - y_track);
@@ -788,31 +807,33 @@ impl Simulator {
                 if k == 0 {
                     qa_prev.copy_from_slice(&qa);
                 }
-                self.bridge.modal_to_field(&qa, &mut fa);
+                self.bridge
+                    .modal_to_fields([&qa], [&mut fa], active.clone());
                 cur_defl = 0.0;
                 for (s, &r) in mid_rows.iter().enumerate() {
-                    let w = -fd[r];
+                    let w = -self.bridge.modal_row(&q, r);
                     cur_defl = cur_defl.max(w);
                     peak_defl.offer(w * 1000.0, || s + 1);
-                    peak_deck_v = peak_deck_v.max((fa[r] + agz).abs());
-                    peak_deck_l = peak_deck_l.max((fa[r + 2] + agy).abs());
+                    let av = self.bridge.modal_row(&qa, r);
+                    let al = self.bridge.modal_row(&qa, r + 2);
+                    peak_deck_v = peak_deck_v.max((av + agz).abs());
+                    peak_deck_l = peak_deck_l.max((al + agy).abs());
                 }
             }
-            if let Some(h) = hist.as_mut() {
-                if k % every == 0 {
-                    h.t_s.push(t);
-                    h.ground_lat_gal.push(agy / GAL_IN_M_PER_S2);
-                    h.ground_vert_gal.push(agz / GAL_IN_M_PER_S2);
-                    h.max_qp.push(step_max_qp);
-                    h.max_lateral_force_kn.push(step_max_q / 1000.0);
-                    h.min_wheel_load_kn.push(step_min_p / 1000.0);
-                    h.max_body_lat_acc_g.push(step_max_body);
-                    h.max_midspan_deflection_mm.push(cur_defl * 1000.0);
-                }
+            if let Some(h) = hist.as_mut()
+                && k % every == 0
+            {
+                h.t_s.push(t);
+                h.ground_lat_gal.push(agy / GAL_IN_M_PER_S2);
+                h.ground_vert_gal.push(agz / GAL_IN_M_PER_S2);
+                h.max_qp.push(step_max_qp);
+                h.max_lateral_force_kn.push(step_max_q / 1000.0);
+                h.min_wheel_load_kn.push(step_min_p / 1000.0);
+                h.max_body_lat_acc_g.push(step_max_body);
+                h.max_midspan_deflection_mm.push(cur_defl * 1000.0);
             }
         }
         let wall_s = wall.elapsed().as_secs_f64();
-        let _ = rows;
         Ok(RunResult {
             max_qp: peak_qp.value,
             max_qp_at: peak_qp.at,

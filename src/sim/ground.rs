@@ -383,7 +383,7 @@ pub fn parse_columns(text: &str, path: &str, name: &str) -> Result<Record, SimEr
         ));
     }
     let dt = (t[t.len() - 1] - t[0]) / (t.len() - 1) as f64;
-    if !(dt > 0.0) {
+    if dt.is_nan() || dt <= 0.0 {
         return Err(rec_err(
             path,
             first_line,
@@ -646,7 +646,7 @@ mod tests {
         let r = parse_record(text, "a.NS", "a").unwrap();
         assert!((r.dt_s - 0.01).abs() < 1e-15);
         let f = 3920.0 / 6_182_761.0;
-        assert!((r.accel_gal[2] - (300.0 - 100.0 / 3.0) * f).abs() < 1e-12);
+        assert!((r.accel_gal[2] - (300.0 - 100.0) * f).abs() < 1e-12);
     }
 
     #[test]

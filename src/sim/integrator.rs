@@ -100,27 +100,36 @@ impl SolverParams {
     }
 }
 
-/// Zhai's predictor for one state vector: advances `x` and `v` in place from the accelerations `a`
-/// (this step) and `a_prev` (last step). With `first` the A₋ terms are dropped (ψ = φ = 0).
-#[inline]
-pub fn zhai_predict(
-    x: &mut [f64],
-    v: &mut [f64],
-    a: &[f64],
-    a_prev: &[f64],
-    dt: f64,
-    psi: f64,
-    phi: f64,
-    first: bool,
-) {
-    let (psi, phi) = if first { (0.0, 0.0) } else { (psi, phi) };
-    let c1 = (0.5 + psi) * dt * dt;
-    let c2 = psi * dt * dt;
-    let c3 = (1.0 + phi) * dt;
-    let c4 = phi * dt;
-    for i in 0..x.len() {
-        x[i] += v[i] * dt + c1 * a[i] - c2 * a_prev[i];
-        v[i] += c3 * a[i] - c4 * a_prev[i];
+/// Zhai's explicit two-step method with step `dt` and parameters ψ, φ.
+#[derive(Debug, Clone, Copy)]
+pub struct Zhai {
+    /// Time step, s.
+    pub dt: f64,
+    /// ψ.
+    pub psi: f64,
+    /// φ.
+    pub phi: f64,
+}
+
+impl Zhai {
+    /// Advances `x` and `v` in place from the accelerations `a` (this step) and `a_prev` (last
+    /// step). With `first` the A₋ terms are dropped (ψ = φ = 0).
+    #[inline]
+    pub fn predict(&self, x: &mut [f64], v: &mut [f64], a: &[f64], a_prev: &[f64], first: bool) {
+        let dt = self.dt;
+        let (psi, phi) = if first {
+            (0.0, 0.0)
+        } else {
+            (self.psi, self.phi)
+        };
+        let c1 = (0.5 + psi) * dt * dt;
+        let c2 = psi * dt * dt;
+        let c3 = (1.0 + phi) * dt;
+        let c4 = phi * dt;
+        for (((xi, vi), ai), api) in x.iter_mut().zip(v.iter_mut()).zip(a).zip(a_prev) {
+            *xi += *vi * dt + c1 * ai - c2 * api;
+            *vi += c3 * ai - c4 * api;
+        }
     }
 }
 
@@ -155,18 +164,16 @@ impl Newmark {
         self.gamma / (self.beta * self.dt)
     }
 
-    /// One step of a linear SDOF m ẍ + c ẋ + k x = f: returns (x, v, a) at the next time, given the
-    /// current state and the load at the next time.
+    /// One step of a linear SDOF m ẍ + c ẋ + k x = f with `mck = (m, c, k)`: returns (x, v, a) at
+    /// the next time, given the current state `(x, v, a)` and the load at the next time.
     pub fn sdof_step(
         &self,
-        m: f64,
-        c: f64,
-        k: f64,
-        x: f64,
-        v: f64,
-        a: f64,
+        mck: (f64, f64, f64),
+        state: (f64, f64, f64),
         f_next: f64,
     ) -> (f64, f64, f64) {
+        let (m, c, k) = mck;
+        let (x, v, a) = state;
         let (b, g, dt) = (self.beta, self.gamma, self.dt);
         let k_eff = k + self.a0() * m + self.a1() * c;
         let rhs = f_next

@@ -266,7 +266,7 @@ pub struct VehicleLayout {
 }
 
 /// Displacement of the point `r` of a body whose slots start at `s`: d = u + θ × r.
-#[inline]
+#[inline(always)]
 pub fn point_motion(x: &[f64], s: usize, r: &[f64; 3]) -> [f64; 3] {
     let (y, z, roll, pitch, yaw) = (x[s + Y], x[s + Z], x[s + ROLL], x[s + PITCH], x[s + YAW]);
     [
@@ -277,7 +277,7 @@ pub fn point_motion(x: &[f64], s: usize, r: &[f64; 3]) -> [f64; 3] {
 }
 
 /// Adds the generalised forces of a force `f` acting at point `r` of the body at slot `s`.
-#[inline]
+#[inline(always)]
 pub fn apply_force(out: &mut [f64], s: usize, r: &[f64; 3], f: &[f64; 3]) {
     out[s + Y] += f[1];
     out[s + Z] += f[2];
@@ -289,6 +289,7 @@ pub fn apply_force(out: &mut [f64], s: usize, r: &[f64; 3], f: &[f64; 3]) {
 impl VehicleLayout {
     /// Builds the layout from validated parameters, with the contact compression `hertz_static_m`
     /// of the static wheel load.
+    #[allow(clippy::needless_range_loop)] // Body indices are the physics numbering.
     pub fn new(p: &VehicleParams, hertz_static_m: f64) -> VehicleLayout {
         let lc = p.half_bogie_spacing_m;
         let lt = p.half_wheelbase_m;
