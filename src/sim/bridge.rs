@@ -95,6 +95,9 @@ pub struct DeckParams {
     pub track_eccentricity_m: f64,
     /// Height of the rail top above the girder shear centre, m.
     pub rail_height_above_shear_centre_m: f64,
+    /// The continuous rail bridges the slope kinks of the deck at span joints: the rail motion under
+    /// a wheel is the Simpson average of the deck over ± this distance (0 = the deck itself), m.
+    pub rail_smoothing_half_length_m: f64,
 }
 
 /// Modal reduction (`[modes]`).
@@ -214,6 +217,13 @@ impl BridgeParams {
             -10.0,
             10.0,
         )?;
+        in_range(
+            file,
+            "deck.rail_smoothing_half_length_m",
+            self.deck.rail_smoothing_half_length_m,
+            0.0,
+            0.25 * self.girder.span_length_m,
+        )?;
         positive(file, "modes.cutoff_hz", self.modes.cutoff_hz)?;
         in_range(
             file,
@@ -317,6 +327,14 @@ pub struct BridgeModel {
     girder_mass_per_m_kg: f64,
     track_eccentricity_m: f64,
     rail_height_m: f64,
+    rail_smoothing_m: f64,
+}
+
+/// The deck points that carry one wheel through the rail, with their weights.
+#[derive(Debug, Clone, Copy)]
+pub struct RailPoints {
+    points: [Option<DeckPoint>; 3],
+    weights: [f64; 3],
 }
 
 /// Adds a 2-node bar (axial or torsion) to K and M.
@@ -440,6 +458,7 @@ impl BridgeModel {
                 girder_mass_per_m_kg: girder_mass,
                 track_eccentricity_m,
                 rail_height_m,
+                rail_smoothing_m: p.deck.rail_smoothing_half_length_m,
             });
         }
         let npe = p.pier.elements;
@@ -722,6 +741,7 @@ impl BridgeModel {
             girder_mass_per_m_kg: girder_mass,
             track_eccentricity_m,
             rail_height_m,
+            rail_smoothing_m: p.deck.rail_smoothing_half_length_m,
         })
     }
 
@@ -885,6 +905,55 @@ impl BridgeModel {
                 + h[2] * field[b + 2]
                 + h[3] * field[b + 3],
             theta_x: p.linear[0] * field[a + 4] + p.linear[1] * field[b + 4],
+        }
+    }
+
+    /// The deck points under a wheel at `x_m`: the point itself, or with rail smoothing the Simpson
+    /// weights 1/6, 4/6, 1/6 at x − a, x, x + a (points off the bridge are the rigid ground).
+    #[inline]
+    pub fn rail_points(&self, x_m: f64) -> RailPoints {
+        let a = self.rail_smoothing_m;
+        if a > 0.0 {
+            RailPoints {
+                points: [self.locate(x_m - a), self.locate(x_m), self.locate(x_m + a)],
+                weights: [1.0 / 6.0, 4.0 / 6.0, 1.0 / 6.0],
+            }
+        } else {
+            RailPoints {
+                points: [self.locate(x_m), None, None],
+                weights: [1.0, 0.0, 0.0],
+            }
+        }
+    }
+
+    /// Whether any of the points lies on the bridge.
+    #[inline]
+    pub fn on_bridge(&self, r: &RailPoints) -> bool {
+        r.points.iter().any(Option::is_some)
+    }
+
+    /// The weighted deck motion under a wheel.
+    #[inline]
+    pub fn eval_rail(&self, field: &[f64], r: &RailPoints) -> DeckMotion {
+        let mut m = DeckMotion::default();
+        for (p, w) in r.points.iter().zip(r.weights) {
+            if let Some(p) = p {
+                let d = self.eval(field, p);
+                m.w += w * d.w;
+                m.v += w * d.v;
+                m.theta_x += w * d.theta_x;
+            }
+        }
+        m
+    }
+
+    /// Adds a wheel's load through the rail, with the weights of [`BridgeModel::eval_rail`].
+    #[inline]
+    pub fn add_rail_load(&self, loads: &mut [f64], r: &RailPoints, fz: f64, fy: f64, mx: f64) {
+        for (p, w) in r.points.iter().zip(r.weights) {
+            if let Some(p) = p {
+                self.add_load(loads, p, w * fz, w * fy, w * mx);
+            }
         }
     }
 

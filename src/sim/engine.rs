@@ -490,11 +490,11 @@ impl Simulator {
         if flexible {
             for i in 0..nv {
                 for ws in 0..4 {
-                    if let Some(pt) = self.bridge.locate(x_front(0) - offsets[i][ws]) {
-                        for (side, _) in SIDES {
-                            let e_r = e_track + side * a0;
-                            self.bridge.add_load(&mut loads, &pt, -p0, 0.0, -p0 * e_r);
-                        }
+                    let rp = self.bridge.rail_points(x_front(0) - offsets[i][ws]);
+                    for (side, _) in SIDES {
+                        let e_r = e_track + side * a0;
+                        self.bridge
+                            .add_rail_load(&mut loads, &rp, -p0, 0.0, -p0 * e_r);
                     }
                 }
             }
@@ -515,10 +515,7 @@ impl Simulator {
             for ws in 0..4 {
                 let xw = x_front(0) - offsets[i][ws];
                 let irr = profile.at(xw).map(|r| r * irr_scale(0));
-                let dm = match self.bridge.locate(xw) {
-                    Some(p) => self.bridge.eval(&fd, &p),
-                    None => Default::default(),
-                };
+                let dm = self.bridge.eval_rail(&fd, &self.bridge.rail_points(xw));
                 wz[ws] = dm.w + dm.theta_x * e_track + irr[0];
                 wy[ws] = dm.v - dm.theta_x * h_rail + irr[1];
                 let s = base + (FIRST_WHEELSET + ws) * SLOTS;
@@ -649,14 +646,15 @@ impl Simulator {
                     let s = (FIRST_WHEELSET + ws) * SLOTS;
                     let xw = xf - offsets[i][ws];
                     let irr = profile.at(xw).map(|r| r * ramp);
-                    let pt = if flexible {
-                        self.bridge.locate(xw)
+                    let rp = self.bridge.rail_points(xw);
+                    let on_bridge = flexible && self.bridge.on_bridge(&rp);
+                    let (dm, dv) = if on_bridge {
+                        (
+                            self.bridge.eval_rail(&cur_d, &rp),
+                            self.bridge.eval_rail(&cur_v, &rp),
+                        )
                     } else {
-                        None
-                    };
-                    let (dm, dv) = match &pt {
-                        Some(p) => (self.bridge.eval(&cur_d, p), self.bridge.eval(&cur_v, p)),
-                        None => Default::default(),
+                        Default::default()
                     };
                     let y_track = dm.v - dm.theta_x * h_rail + irr[1];
                     if counting {
@@ -708,9 +706,14 @@ impl Simulator {
                         let f_grav = -0.5 * k_grav * (n / p0) * (x[s + Y] - y_track);
                         let fy = fc[1] + f_fl + f_grav;
                         apply_force(&mut force, s, &[0.0, side * a0, -r0], &[fc[0], fy, n]);
-                        if let Some(p) = &pt {
-                            self.bridge
-                                .add_load(&mut loads, p, -n, -fy, -n * e_r + fy * h_rail);
+                        if on_bridge {
+                            self.bridge.add_rail_load(
+                                &mut loads,
+                                &rp,
+                                -n,
+                                -fy,
+                                -n * e_r + fy * h_rail,
+                            );
                         }
                         // Indices of this wheel.
                         let qf = q_filt[wheel].push(fy);
