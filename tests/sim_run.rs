@@ -214,7 +214,7 @@ fn golden_digest_is_bit_identical() {
     assert_eq!(railquake::sim::SIM_MODEL_VERSION, 1);
 }
 
-const GOLDEN: u64 = 0x3db0_1c00_6967_62ca;
+const GOLDEN: u64 = 0x422d_a0c5_7ef8_d4b4;
 
 fn with_vehicle_value(key: &str, value: &str) -> Result<Model, SimError> {
     let dir = Path::new("config/model");

@@ -394,26 +394,27 @@ fn add_spring(k: &mut DMatrix<f64>, row: &[(usize, f64)], kk: f64) {
 /// Dot products of one row with N vectors, in four lanes each so the compiler can vectorise them
 /// (the lane order is fixed, so results are reproducible).
 #[inline]
-#[allow(clippy::needless_range_loop)] // Lane-indexed loops are what the vectoriser needs.
 fn dots<const N: usize>(row: &[f64], v: &[&[f64]; N]) -> [f64; N] {
     let n = row.len();
-    let mut acc = [[0.0f64; 4]; N];
-    let chunks = n / 4;
-    for k in 0..chunks {
-        for (j, vj) in v.iter().enumerate() {
-            for l in 0..4 {
-                let i = 4 * k + l;
-                acc[j][l] += row[i] * vj[i];
-            }
-        }
-    }
+    let split = n - n % 4;
     let mut out = [0.0f64; N];
-    for j in 0..N {
-        let mut r = (acc[j][0] + acc[j][1]) + (acc[j][2] + acc[j][3]);
-        for i in 4 * chunks..n {
-            r += row[i] * v[j][i];
+    for (o, vj) in out.iter_mut().zip(v.iter()) {
+        let vj = &vj[..n];
+        let mut acc = [0.0f64; 4];
+        for (r4, v4) in row[..split]
+            .chunks_exact(4)
+            .zip(vj[..split].chunks_exact(4))
+        {
+            acc[0] += r4[0] * v4[0];
+            acc[1] += r4[1] * v4[1];
+            acc[2] += r4[2] * v4[2];
+            acc[3] += r4[3] * v4[3];
         }
-        out[j] = r;
+        let mut r = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+        for (a, b) in row[split..].iter().zip(&vj[split..]) {
+            r += a * b;
+        }
+        *o = r;
     }
     out
 }

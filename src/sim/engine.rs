@@ -661,6 +661,7 @@ impl Simulator {
                         max_rel_lat = max_rel_lat.max((x[s + Y] - y_track).abs());
                     }
                     let ydot_rail = dv.v - dv.theta_x * h_rail;
+                    let mut ws_load = [0.0f64; 3];
                     for (si, (side, side_name)) in SIDES.iter().enumerate() {
                         let side = *side;
                         let e_r = e_track + side * a0;
@@ -706,15 +707,10 @@ impl Simulator {
                         let f_grav = -0.5 * k_grav * (n / p0) * (x[s + Y] - y_track);
                         let fy = fc[1] + f_fl + f_grav;
                         apply_force(&mut force, s, &[0.0, side * a0, -r0], &[fc[0], fy, n]);
-                        if on_bridge {
-                            self.bridge.add_rail_load(
-                                &mut loads,
-                                &rp,
-                                -n,
-                                -fy,
-                                -n * e_r + fy * h_rail,
-                            );
-                        }
+                        // The wheelset's load on the deck, summed over both wheels.
+                        ws_load[0] -= n;
+                        ws_load[1] -= fy;
+                        ws_load[2] += -n * e_r + fy * h_rail;
                         // Indices of this wheel.
                         let qf = q_filt[wheel].push(fy);
                         let pf = p_filt[wheel].push(n);
@@ -740,6 +736,10 @@ impl Simulator {
                         } else {
                             wheel_lift = true;
                         }
+                    }
+                    if on_bridge {
+                        self.bridge
+                            .add_rail_load(&mut loads, &rp, ws_load[0], ws_load[1], ws_load[2]);
                     }
                 }
                 // Accelerations: M⁻¹F, gravity and the ground-motion inertia load.
