@@ -68,6 +68,10 @@ fn first_vertical_frequency_matches_euler_beam() {
         .freq_hz;
     let want = euler_f1(32.0, ei, m);
     assert!((want - 5.14).abs() < 0.01, "formula gives {want}");
+    eprintln!(
+        "f_v1: FE {f:.4} Hz, formula {want:.4} Hz, ratio {:.5}",
+        f / want
+    );
     assert!((f / want - 1.0).abs() < 5e-3, "FE {f} Hz vs {want} Hz");
 }
 
@@ -83,6 +87,13 @@ fn full_model_vertical_modes_in_en1991_window() {
         .map(|m| m.freq_hz)
         .collect();
     assert!(vertical.len() >= 9, "{} vertical modes", vertical.len());
+    eprintln!(
+        "full model first vertical modes: {:?}",
+        vertical[..9]
+            .iter()
+            .map(|f| format!("{f:.3}"))
+            .collect::<Vec<_>>()
+    );
     for f in &vertical[..9] {
         assert!((3.03..=7.09).contains(f), "vertical mode at {f} Hz");
     }
@@ -190,6 +201,10 @@ fn moving_force_daf_matches_fryba() {
             }
         }
         let daf = best / w_static;
+        eprintln!(
+            "alpha {alpha}: FE/Zhai DAF {daf:.4}, Fryba series {series:.4}, table {tab}, error {:.2e}",
+            daf / series - 1.0
+        );
         assert!(
             (daf / series - 1.0).abs() < 0.01,
             "α = {alpha}: FE/Zhai DAF {daf:.4} vs Frýba {series:.4}"
@@ -333,6 +348,13 @@ fn sprung_mass_matches_high_accuracy_modal_solution() {
             max_err_a = max_err_a.max((av[0] - ref_acc[k - 1]).abs());
         }
     }
+    eprintln!(
+        "sprung mass: peak deflection {:.4} mm, max error {:.2e} of peak; peak vehicle acc {:.4} m/s2, max error {:.2e} of peak",
+        peak_d * 1e3,
+        max_err_d / peak_d,
+        peak_a,
+        max_err_a / peak_a
+    );
     assert!(
         (2.2e-3..2.9e-3).contains(&peak_d),
         "peak deflection {peak_d}"

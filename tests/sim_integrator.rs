@@ -34,6 +34,7 @@ fn newmark_free_damped_matches_closed_form() {
         (x, v, a) = nm.sdof_step((m, c, k), (x, v, a), 0.0);
         worst = worst.max((x - free_exact(i as f64 * dt, zeta)).abs());
     }
+    eprintln!("newmark free: max error {worst:.2e} of x0 = 1");
     assert!(worst < 5e-3, "max error {worst}");
 }
 
@@ -55,6 +56,7 @@ fn newmark_forced_matches_closed_form() {
         peak = peak.max(e.abs());
         worst = worst.max((x - e).abs());
     }
+    eprintln!("newmark forced: max error {:.2e} of peak", worst / peak);
     assert!(worst < 5e-3 * peak, "max error {worst} of peak {peak}");
 }
 
@@ -80,6 +82,7 @@ fn zhai_free_damped_matches_closed_form() {
         a = [acc(x[0], v[0])];
         worst = worst.max((x[0] - free_exact(i as f64 * dt, zeta)).abs());
     }
+    eprintln!("zhai free: max error {worst:.2e} of x0 = 1");
     assert!(worst < 1e-2, "max error {worst}");
 }
 

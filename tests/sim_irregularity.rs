@@ -85,6 +85,12 @@ fn sample_rms_per_band_within_3_percent() {
         let prof = Profile::generate(&p, seed, 0.0, 20_000.0, 0.2);
         let got = sample_rms(&prof);
         let want = analytic_rms(sp, lo, hi);
+        eprintln!(
+            "{sp:?} {lo}-{hi} m: sample/analytic rms = {:?}",
+            (0..4)
+                .map(|c| format!("{:.4}", got[c] / want[c]))
+                .collect::<Vec<_>>()
+        );
         for c in 0..4 {
             assert!(
                 (got[c] / want[c] - 1.0).abs() < 0.03,
@@ -152,6 +158,11 @@ fn welch_psd_matches_formula() {
         }
         assert!(n >= 1.0);
         let ratio = est / want;
+        eprintln!(
+            "welch bin {:.1}-{:.1} m: estimate/formula = {ratio:.3}",
+            2.0 * std::f64::consts::PI / hi_w,
+            2.0 * std::f64::consts::PI / lo_w
+        );
         assert!(
             (ratio - 1.0).abs() < 0.2,
             "bin {lo_w:.3}-{hi_w:.3} rad/m: estimate/formula = {ratio:.3}"

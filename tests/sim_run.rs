@@ -55,6 +55,13 @@ fn standing_train_on_rigid_bridge_moves_with_the_ground() {
     sc.ground = Some(sine_motion(lat, vert, 0.2, 8.0));
     sc.pga_gal = lat;
     let r = run(&m, &sc).unwrap();
+    eprintln!(
+        "standing: rel lateral {:.4} mm, body {:.5} g vs ground {:.5} g, unloading {:.4}",
+        r.max_wheel_rail_lateral_mm,
+        r.max_body_lat_acc_g,
+        lat * 0.01 / 9.81,
+        r.max_unloading_ratio
+    );
     assert!(
         r.max_wheel_rail_lateral_mm < 0.05,
         "relative lateral {} mm",
@@ -95,6 +102,10 @@ fn smooth_rigid_track_gives_static_loads_and_zero_qp() {
     m.track.irregularity.spectrum = Spectrum::None;
     m.solver.train.vehicles = 2;
     let r = run(&m, &Scenario::quiet(350.0)).unwrap();
+    eprintln!(
+        "smooth rigid: static {:.3} kN, unloading {:.2e}, Q/P {:.2e}",
+        r.static_wheel_load_kn, r.max_unloading_ratio, r.max_qp
+    );
     assert!(
         (r.static_wheel_load_kn - 61.68).abs() < 0.05,
         "{}",
@@ -123,6 +134,10 @@ fn smooth_flexible_bridge_near_zero_qp() {
     m.track.irregularity.spectrum = Spectrum::None;
     m.solver.train.vehicles = 2;
     let r = run(&m, &Scenario::quiet(350.0)).unwrap();
+    eprintln!(
+        "smooth flexible: Q/P {:.5}, Q {:.4} kN, unloading {:.4}, deflection {:.3} mm",
+        r.max_qp, r.max_lateral_force_kn, r.max_unloading_ratio, r.max_midspan_deflection_mm
+    );
     assert!(r.max_qp < 0.01, "Q/P {}", r.max_qp);
     assert!(r.max_lateral_force_kn < 0.5, "Q {}", r.max_lateral_force_kn);
     assert!(
@@ -143,6 +158,7 @@ fn smooth_flexible_bridge_near_zero_qp() {
 fn low_interference_350_kmh_within_expected_ranges() {
     let m = model();
     let r = run(&m, &Scenario::quiet(350.0)).unwrap();
+    eprintln!("low interference 350: {r:?}");
     assert!((0.05..0.35).contains(&r.max_qp), "Q/P {}", r.max_qp);
     assert!(
         (0.1..0.4).contains(&r.max_unloading_ratio),
