@@ -317,6 +317,7 @@ pub struct BridgeModel {
     span_length_m: f64,
     elements_per_span: usize,
     element_length_m: f64,
+    inv_element_length: f64,
     modes: Vec<ModeInfo>,
     omega: Vec<f64>,
     zeta: f64,
@@ -450,6 +451,7 @@ impl BridgeModel {
                 span_length_m: g.span_length_m,
                 elements_per_span: ne,
                 element_length_m: le,
+                inv_element_length: 1.0 / le,
                 modes: Vec::new(),
                 omega: Vec::new(),
                 zeta: p.modes.damping_ratio,
@@ -733,6 +735,7 @@ impl BridgeModel {
             span_length_m: g.span_length_m,
             elements_per_span: ne,
             element_length_m: le,
+            inv_element_length: 1.0 / le,
             modes,
             omega,
             zeta: p.modes.damping_ratio,
@@ -813,10 +816,13 @@ impl BridgeModel {
         if !(x_m >= 0.0 && x_m < self.length_m()) || self.omega.is_empty() {
             return None;
         }
-        let span = ((x_m / self.span_length_m) as usize).min(self.span_count - 1);
-        let local = x_m - span as f64 * self.span_length_m;
-        let el = ((local / self.element_length_m) as usize).min(self.elements_per_span - 1);
-        let xi = (local - el as f64 * self.element_length_m) / self.element_length_m;
+        // Spans are whole numbers of elements, so one scaled position gives both indices.
+        let u = x_m * self.inv_element_length;
+        let last = self.span_count * self.elements_per_span - 1;
+        let e = (u as usize).min(last);
+        let span = e / self.elements_per_span;
+        let el = e % self.elements_per_span;
+        let xi = (u - e as f64).clamp(0.0, 1.0);
         Some(DeckPoint {
             row: (span * (self.elements_per_span + 1) + el) * FIELD_ROWS_PER_NODE,
             hermite: hermite(xi, self.element_length_m),
