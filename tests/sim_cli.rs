@@ -133,7 +133,7 @@ fn bad_usage_exits_with_2() {
         "--record",
         "../shared/records/missing.AT2",
     ]);
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2));
     let o = railquake(&["simulate", "--model", "/nonexistent", "modes"]);
     assert_ne!(o.status.code(), Some(0));
 }

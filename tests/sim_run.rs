@@ -347,3 +347,50 @@ fn divergence_is_an_error_with_time_and_place() {
         other => panic!("expected divergence, got {other:?}"),
     }
 }
+
+/// Time-step convergence (issue 3: "the time step must be justified by a convergence check"): the
+/// default step (simulation.toml: 2e-4 s, bridge every 1 ms) gives the same Q/P, lateral force and
+/// car-body acceleration as 5e-5 s with the bridge every step, within 1 % (deck acceleration 3 %), on
+/// one car crossing under El Centro at 0.1 g. The full-train study is in the issue-3 note.
+#[test]
+fn default_time_step_is_converged() {
+    let mut m = model();
+    m.solver.train.vehicles = 1;
+    let rec = |p: &str| {
+        railquake::sim::load_record(&Path::new("../shared/records/elcentro_1940").join(p)).unwrap()
+    };
+    let ground = GroundMotion {
+        label: "elcentro".into(),
+        horizontal: rec("RSN6_IMPVALL.I_I-ELC180-hor1.AT2"),
+        vertical: Some(rec("RSN6_IMPVALL.I_I-ELC-UP.AT2")),
+    };
+    let sc = Scenario {
+        speed_kmh: 350.0,
+        pga_gal: 98.1,
+        ground: Some(ground),
+        entry_time_s: Some(1.0),
+        irregularity_seed: 1,
+        duration_s: Some(2.0),
+        record_history: false,
+    };
+    let coarse = run(&m, &sc).unwrap();
+    m.solver.integrator.dt_s = 5e-5;
+    m.solver.integrator.bridge_substeps = 1;
+    let fine = run(&m, &sc).unwrap();
+    let rel = |a: f64, b: f64| (a / b - 1.0).abs();
+    eprintln!(
+        "convergence: Q/P {:.4}/{:.4}, Q {:.3}/{:.3} kN, body {:.4}/{:.4} g, deck {:.3}/{:.3} m/s2",
+        coarse.max_qp,
+        fine.max_qp,
+        coarse.max_lateral_force_kn,
+        fine.max_lateral_force_kn,
+        coarse.max_body_lat_acc_g,
+        fine.max_body_lat_acc_g,
+        coarse.max_deck_vert_acc_m_s2,
+        fine.max_deck_vert_acc_m_s2
+    );
+    assert!(rel(coarse.max_qp, fine.max_qp) < 0.01);
+    assert!(rel(coarse.max_lateral_force_kn, fine.max_lateral_force_kn) < 0.01);
+    assert!(rel(coarse.max_body_lat_acc_g, fine.max_body_lat_acc_g) < 0.01);
+    assert!(rel(coarse.max_deck_vert_acc_m_s2, fine.max_deck_vert_acc_m_s2) < 0.03);
+}

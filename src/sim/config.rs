@@ -64,7 +64,7 @@ pub struct Model {
 
 fn read_toml<T: serde::de::DeserializeOwned>(dir: &Path, name: &str) -> Result<T, SimError> {
     let path = dir.join(name);
-    let text = std::fs::read_to_string(&path).map_err(|source| SimError::Io {
+    let text = std::fs::read_to_string(&path).map_err(|source| SimError::Input {
         path: path.display().to_string(),
         source,
     })?;

@@ -123,7 +123,7 @@ impl Record {
 /// g by default, as all files in `../shared/records`).
 pub fn load_record(path: &Path) -> Result<Record, SimError> {
     let p = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| SimError::Io {
+    let text = std::fs::read_to_string(path).map_err(|source| SimError::Input {
         path: p.clone(),
         source,
     })?;

@@ -59,7 +59,16 @@ pub enum SimError {
         /// The parser's message (line, column and the allowed keys where known).
         message: String,
     },
-    /// A file could not be read or written.
+    /// An input file (model or record) could not be read.
+    #[error("{path}: {source}")]
+    Input {
+        /// The path involved.
+        path: String,
+        /// The I/O error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// An output could not be written.
     #[error("{path}: {source}")]
     Io {
         /// The path involved.
@@ -104,6 +113,7 @@ impl SimError {
             SimError::Config { .. }
             | SimError::Parse { .. }
             | SimError::Record { .. }
+            | SimError::Input { .. }
             | SimError::Usage(_) => 2,
             SimError::Io { .. } | SimError::Bridge(_) | SimError::Diverged { .. } => 1,
         }
