@@ -29,6 +29,8 @@ use super::{GAL_IN_M_PER_S2, GRAVITY_M_PER_S2, SimError};
 
 /// Stability margin: the step must satisfy Δt·ω_max ≤ this (Zhai ψ = φ = ½ is stable to 2).
 pub const OMEGA_DT_LIMIT: f64 = 1.0;
+/// Under a quake a moving train's run starts at most this long before the record, s.
+pub const SETTLE_S: f64 = 2.0;
 /// Damping margin: c/m·Δt ≤ this (the scheme is stable to 1).
 pub const DAMPING_DT_LIMIT: f64 = 0.5;
 
@@ -378,23 +380,38 @@ impl Simulator {
         let run_out = m.solver.train.run_out_m;
         let gm_len = gm.as_ref().map_or(0.0, GroundMotion::duration_s);
         // Timing: front axle at the bridge start at t_entry.
-        let (t_entry, t_start, mut t_end, x_front0) = if speed > 0.0 {
+        let (t_entry, t_start, mut t_end, x_front0, lead_s) = if speed > 0.0 {
             let t_entry = match (sc.entry_time_s, &gm) {
                 (Some(t), _) => t,
                 (None, Some(g)) => g.horizontal.peak_time_s() - 0.5 * (lb + ltr) / speed,
                 (None, None) => run_in / speed,
             };
-            let t_start = t_entry - run_in / speed;
+            // Under a quake the run starts at most SETTLE_S before the record: a slow train is then
+            // placed where it is at that time (possibly on the bridge) instead of running the whole
+            // quiet approach.
+            let mut t_start = t_entry - run_in / speed;
+            let mut lead_s = run_in / speed;
+            if gm.is_some() && t_start < -SETTLE_S {
+                t_start = -SETTLE_S;
+                lead_s = SETTLE_S;
+            }
             (
                 t_entry,
                 t_start,
                 t_entry + (lb + ltr + run_out) / speed,
-                -run_in,
+                speed * (t_start - t_entry),
+                lead_s,
             )
         } else {
             // A standing train, centred on the bridge, for the record's duration.
             let xf = 0.5 * (lb + ltr);
-            (f64::NAN, 0.0, if gm.is_some() { gm_len } else { 2.0 }, xf)
+            (
+                f64::NAN,
+                0.0,
+                if gm.is_some() { gm_len } else { 2.0 },
+                xf,
+                0.0,
+            )
         };
         if let Some(d) = sc.duration_s {
             t_end = t_end.min(t_start + d);
@@ -420,10 +437,11 @@ impl Simulator {
                 m.track.irregularity.grid_step_m,
             )
         };
-        // For a moving train the irregularity fades in over half the run-in (smoothstep in time) and
-        // the indices count from 80 % of the run-in, so the start-up transient is not reported.
+        // For a moving train the irregularity fades in over half the lead time (the run-in, or the
+        // settling time before the record) and the indices count from 80 % of it, so the start-up
+        // transient is not reported.
         let (t_ramp, t_count) = if speed > 0.0 {
-            (0.5 * run_in / speed, t_start + 0.8 * run_in / speed)
+            (0.5 * lead_s, t_start + 0.8 * lead_s)
         } else {
             (0.0, t_start)
         };
