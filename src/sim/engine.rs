@@ -391,15 +391,17 @@ impl Simulator {
             // quiet approach.
             let mut t_start = t_entry - run_in / speed;
             let mut lead_s = run_in / speed;
+            let mut x_front0 = -run_in;
             if gm.is_some() && t_start < -SETTLE_S {
                 t_start = -SETTLE_S;
                 lead_s = SETTLE_S;
+                x_front0 = speed * (t_start - t_entry);
             }
             (
                 t_entry,
                 t_start,
                 t_entry + (lb + ltr + run_out) / speed,
-                speed * (t_start - t_entry),
+                x_front0,
                 lead_s,
             )
         } else {
