@@ -5,8 +5,21 @@
 //! bit-identical for the same inputs. There is no global state and no I/O outside the explicit loaders
 //! ([`Model::load`], [`ground::load_record`]).
 //!
-//! **Architecture invariant:** the time-stepping loop in [`engine`] does not allocate; every buffer is
-//! sized before the first step.
+//! Codemap:
+//! - [`config`]: the five TOML files of `config/model/` into a validated [`Model`].
+//! - [`vehicle`]: 31-DOF vehicle geometry, suspension links, static equilibrium.
+//! - [`bridge`]: finite-element girders, bearings and piers; modal reduction; the deck "field" the
+//!   wheels read and load.
+//! - [`irregularity`]: German spectra and the seeded trigonometric-series sample.
+//! - [`contact`]: Hertz, Kalker creep with relaxation and saturation, flange, gravitational stiffness.
+//! - [`ground`]: record readers, baseline correction, scaling, resampling, synthetic motions.
+//! - [`integrator`]: Zhai's explicit method (the run) and Newmark (reference solutions).
+//! - [`engine`]: the coupled time loop and the run result; [`indices`]: filters and peak trackers.
+//! - [`cli`]: `railquake simulate modes | run | irregularity`.
+//!
+//! **Architecture invariants:** the time-stepping loop in [`engine`] does not allocate; every buffer
+//! is sized before the first step. No function here reads a clock except to report `wall_s`, which
+//! never enters a result digest. Vehicles interact only through the bridge modes.
 
 pub mod bridge;
 pub mod cli;
