@@ -95,6 +95,9 @@ pub struct DeckParams {
     pub track_eccentricity_m: f64,
     /// Height of the rail top above the girder shear centre, m.
     pub rail_height_above_shear_centre_m: f64,
+    /// The continuous rail bridges the slope kinks of the deck at span joints: the rail motion under
+    /// a wheel is the Simpson average of the deck over ± this distance (0 = the deck itself), m.
+    pub rail_smoothing_half_length_m: f64,
 }
 
 /// Modal reduction (`[modes]`).
@@ -148,7 +151,10 @@ impl BridgeParams {
             "girder.secondary_polar_inertia_kg_m2_per_m",
             g.secondary_polar_inertia_kg_m2_per_m,
         )?;
-        if g.elements_per_span < 2 || g.elements_per_span % 2 != 0 || g.elements_per_span > 64 {
+        if g.elements_per_span < 2
+            || !g.elements_per_span.is_multiple_of(2)
+            || g.elements_per_span > 64
+        {
             return Err(SimError::config(
                 file,
                 "girder.elements_per_span",
@@ -210,6 +216,13 @@ impl BridgeParams {
             self.deck.rail_height_above_shear_centre_m,
             -10.0,
             10.0,
+        )?;
+        in_range(
+            file,
+            "deck.rail_smoothing_half_length_m",
+            self.deck.rail_smoothing_half_length_m,
+            0.0,
+            0.25 * self.girder.span_length_m,
         )?;
         positive(file, "modes.cutoff_hz", self.modes.cutoff_hz)?;
         in_range(
@@ -304,6 +317,7 @@ pub struct BridgeModel {
     span_length_m: f64,
     elements_per_span: usize,
     element_length_m: f64,
+    inv_element_length: f64,
     modes: Vec<ModeInfo>,
     omega: Vec<f64>,
     zeta: f64,
@@ -314,6 +328,14 @@ pub struct BridgeModel {
     girder_mass_per_m_kg: f64,
     track_eccentricity_m: f64,
     rail_height_m: f64,
+    rail_smoothing_m: f64,
+}
+
+/// The deck points that carry one wheel through the rail, with their weights.
+#[derive(Debug, Clone, Copy)]
+pub struct RailPoints {
+    points: [Option<DeckPoint>; 3],
+    weights: [f64; 3],
 }
 
 /// Adds a 2-node bar (axial or torsion) to K and M.
@@ -370,6 +392,34 @@ fn add_spring(k: &mut DMatrix<f64>, row: &[(usize, f64)], kk: f64) {
     }
 }
 
+/// Dot products of one row with N vectors, in four lanes each so the compiler can vectorise them
+/// (the lane order is fixed, so results are reproducible).
+#[inline]
+fn dots<const N: usize>(row: &[f64], v: &[&[f64]; N]) -> [f64; N] {
+    let n = row.len();
+    let split = n - n % 4;
+    let mut out = [0.0f64; N];
+    for (o, vj) in out.iter_mut().zip(v.iter()) {
+        let vj = &vj[..n];
+        let mut acc = [0.0f64; 4];
+        for (r4, v4) in row[..split]
+            .chunks_exact(4)
+            .zip(vj[..split].chunks_exact(4))
+        {
+            acc[0] += r4[0] * v4[0];
+            acc[1] += r4[1] * v4[1];
+            acc[2] += r4[2] * v4[2];
+            acc[3] += r4[3] * v4[3];
+        }
+        let mut r = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+        for (a, b) in row[split..].iter().zip(&vj[split..]) {
+            r += a * b;
+        }
+        *o = r;
+    }
+    out
+}
+
 /// Hermite shape functions of an element of length `l` at ξ ∈ [0, 1] for `[v1, v1', v2, v2']`.
 #[inline]
 pub fn hermite(xi: f64, l: f64) -> [f64; 4] {
@@ -401,6 +451,7 @@ impl BridgeModel {
                 span_length_m: g.span_length_m,
                 elements_per_span: ne,
                 element_length_m: le,
+                inv_element_length: 1.0 / le,
                 modes: Vec::new(),
                 omega: Vec::new(),
                 zeta: p.modes.damping_ratio,
@@ -410,6 +461,7 @@ impl BridgeModel {
                 girder_mass_per_m_kg: girder_mass,
                 track_eccentricity_m,
                 rail_height_m,
+                rail_smoothing_m: p.deck.rail_smoothing_half_length_m,
             });
         }
         let npe = p.pier.elements;
@@ -547,7 +599,7 @@ impl BridgeModel {
         let free: Vec<usize> = (0..n)
             .filter(|&d| {
                 let node = d / 6;
-                !(node >= girder_nodes && (node - girder_nodes) % (npe + 1) == 0)
+                !(node >= girder_nodes && (node - girder_nodes).is_multiple_of(npe + 1))
             })
             .collect();
         let nf = free.len();
@@ -683,6 +735,7 @@ impl BridgeModel {
             span_length_m: g.span_length_m,
             elements_per_span: ne,
             element_length_m: le,
+            inv_element_length: 1.0 / le,
             modes,
             omega,
             zeta: p.modes.damping_ratio,
@@ -692,6 +745,7 @@ impl BridgeModel {
             girder_mass_per_m_kg: girder_mass,
             track_eccentricity_m,
             rail_height_m,
+            rail_smoothing_m: p.deck.rail_smoothing_half_length_m,
         })
     }
 
@@ -762,10 +816,13 @@ impl BridgeModel {
         if !(x_m >= 0.0 && x_m < self.length_m()) || self.omega.is_empty() {
             return None;
         }
-        let span = ((x_m / self.span_length_m) as usize).min(self.span_count - 1);
-        let local = x_m - span as f64 * self.span_length_m;
-        let el = ((local / self.element_length_m) as usize).min(self.elements_per_span - 1);
-        let xi = (local - el as f64 * self.element_length_m) / self.element_length_m;
+        // Spans are whole numbers of elements, so one scaled position gives both indices.
+        let u = x_m * self.inv_element_length;
+        let last = self.span_count * self.elements_per_span - 1;
+        let e = (u as usize).min(last);
+        let span = e / self.elements_per_span;
+        let el = e % self.elements_per_span;
+        let xi = (u - e as f64).clamp(0.0, 1.0);
         Some(DeckPoint {
             row: (span * (self.elements_per_span + 1) + el) * FIELD_ROWS_PER_NODE,
             hermite: hermite(xi, self.element_length_m),
@@ -779,6 +836,52 @@ impl BridgeModel {
         for (r, o) in out.iter_mut().enumerate() {
             let row = &self.phi_deck[r * nm..(r + 1) * nm];
             *o = row.iter().zip(q).map(|(a, b)| a * b).sum();
+        }
+    }
+
+    /// Physical fields from modal coordinates, `fields[i][row] = Σ φ[row][n]·modal[i][n]`, for the
+    /// field rows in `rows` only (the spans under the train); other rows are left as they are.
+    pub fn modal_to_fields<const N: usize>(
+        &self,
+        modal: [&[f64]; N],
+        fields: [&mut [f64]; N],
+        rows: std::ops::Range<usize>,
+    ) {
+        let nm = self.omega.len();
+        for r in rows {
+            let row = &self.phi_deck[r * nm..(r + 1) * nm];
+            let d = dots(row, &modal);
+            for i in 0..N {
+                fields[i][r] = d[i];
+            }
+        }
+    }
+
+    /// One field row from modal coordinates.
+    #[inline]
+    pub fn modal_row(&self, q: &[f64], row: usize) -> f64 {
+        let nm = self.omega.len();
+        self.phi_deck[row * nm..(row + 1) * nm]
+            .iter()
+            .zip(q)
+            .map(|(a, b)| a * b)
+            .sum()
+    }
+
+    /// The field rows of spans `first..=last` (0-based, clamped to the bridge).
+    pub fn span_rows(&self, first: usize, last: usize) -> std::ops::Range<usize> {
+        let per_span = (self.elements_per_span + 1) * FIELD_ROWS_PER_NODE;
+        let last = last.min(self.span_count - 1);
+        let first = first.min(last);
+        first * per_span..(last + 1) * per_span
+    }
+
+    /// The span index (0-based, clamped) at position `x_m`.
+    pub fn span_at(&self, x_m: f64) -> usize {
+        if x_m <= 0.0 {
+            0
+        } else {
+            ((x_m / self.span_length_m) as usize).min(self.span_count - 1)
         }
     }
 
@@ -809,6 +912,55 @@ impl BridgeModel {
                 + h[2] * field[b + 2]
                 + h[3] * field[b + 3],
             theta_x: p.linear[0] * field[a + 4] + p.linear[1] * field[b + 4],
+        }
+    }
+
+    /// The deck points under a wheel at `x_m`: the point itself, or with rail smoothing the Simpson
+    /// weights 1/6, 4/6, 1/6 at x − a, x, x + a (points off the bridge are the rigid ground).
+    #[inline]
+    pub fn rail_points(&self, x_m: f64) -> RailPoints {
+        let a = self.rail_smoothing_m;
+        if a > 0.0 {
+            RailPoints {
+                points: [self.locate(x_m - a), self.locate(x_m), self.locate(x_m + a)],
+                weights: [1.0 / 6.0, 4.0 / 6.0, 1.0 / 6.0],
+            }
+        } else {
+            RailPoints {
+                points: [self.locate(x_m), None, None],
+                weights: [1.0, 0.0, 0.0],
+            }
+        }
+    }
+
+    /// Whether any of the points lies on the bridge.
+    #[inline]
+    pub fn on_bridge(&self, r: &RailPoints) -> bool {
+        r.points.iter().any(Option::is_some)
+    }
+
+    /// The weighted deck motion under a wheel.
+    #[inline]
+    pub fn eval_rail(&self, field: &[f64], r: &RailPoints) -> DeckMotion {
+        let mut m = DeckMotion::default();
+        for (p, w) in r.points.iter().zip(r.weights) {
+            if let Some(p) = p {
+                let d = self.eval(field, p);
+                m.w += w * d.w;
+                m.v += w * d.v;
+                m.theta_x += w * d.theta_x;
+            }
+        }
+        m
+    }
+
+    /// Adds a wheel's load through the rail, with the weights of [`BridgeModel::eval_rail`].
+    #[inline]
+    pub fn add_rail_load(&self, loads: &mut [f64], r: &RailPoints, fz: f64, fy: f64, mx: f64) {
+        for (p, w) in r.points.iter().zip(r.weights) {
+            if let Some(p) = p {
+                self.add_load(loads, p, w * fz, w * fy, w * mx);
+            }
         }
     }
 

@@ -20,7 +20,7 @@ use super::contact::{CreepUpdate, flange_force, hertz_compression, hertz_force, 
 use super::ground::GroundMotion;
 pub use super::indices::{BodyEvent, WheelEvent};
 use super::indices::{MovingMean, Peak};
-use super::integrator::zhai_predict;
+use super::integrator::Zhai;
 use super::irregularity::{HALF_GAUGE_B_M, Profile};
 use super::vehicle::{
     FIRST_WHEELSET, PITCH, ROLL, SLOTS, VEHICLE_SLOTS, VehicleLayout, Y, YAW, Z, apply_force,
@@ -29,6 +29,8 @@ use super::{GAL_IN_M_PER_S2, GRAVITY_M_PER_S2, SimError};
 
 /// Stability margin: the step must satisfy Δt·ω_max ≤ this (Zhai ψ = φ = ½ is stable to 2).
 pub const OMEGA_DT_LIMIT: f64 = 1.0;
+/// Under a quake a moving train's run starts at most this long before the record, s.
+pub const SETTLE_S: f64 = 2.0;
 /// Damping margin: c/m·Δt ≤ this (the scheme is stable to 1).
 pub const DAMPING_DT_LIMIT: f64 = 0.5;
 
@@ -315,6 +317,8 @@ impl Simulator {
     }
 
     /// Runs one scenario.
+    // Indexed loops mirror the vehicle/wheelset/slot numbering of the physics.
+    #[allow(clippy::needless_range_loop)]
     pub fn run(&self, sc: &Scenario) -> Result<RunResult, SimError> {
         let m = &self.model;
         let scen = "scenario";
@@ -334,15 +338,15 @@ impl Simulator {
                 "must lie in [0, 3000]",
             ));
         }
-        if let Some(d) = sc.duration_s {
-            if !(d.is_finite() && d > 0.0) {
-                return Err(SimError::config(
-                    scen,
-                    "duration_s",
-                    d,
-                    "must be greater than 0",
-                ));
-            }
+        if let Some(d) = sc.duration_s
+            && !(d.is_finite() && d > 0.0)
+        {
+            return Err(SimError::config(
+                scen,
+                "duration_s",
+                d,
+                "must be greater than 0",
+            ));
         }
         let gm = match (&sc.ground, sc.pga_gal > 0.0) {
             (Some(g), true) => {
@@ -376,23 +380,40 @@ impl Simulator {
         let run_out = m.solver.train.run_out_m;
         let gm_len = gm.as_ref().map_or(0.0, GroundMotion::duration_s);
         // Timing: front axle at the bridge start at t_entry.
-        let (t_entry, t_start, mut t_end, x_front0) = if speed > 0.0 {
+        let (t_entry, t_start, mut t_end, x_front0, lead_s) = if speed > 0.0 {
             let t_entry = match (sc.entry_time_s, &gm) {
                 (Some(t), _) => t,
                 (None, Some(g)) => g.horizontal.peak_time_s() - 0.5 * (lb + ltr) / speed,
                 (None, None) => run_in / speed,
             };
-            let t_start = t_entry - run_in / speed;
+            // Under a quake the run starts at most SETTLE_S before the record: a slow train is then
+            // placed where it is at that time (possibly on the bridge) instead of running the whole
+            // quiet approach.
+            let mut t_start = t_entry - run_in / speed;
+            let mut lead_s = run_in / speed;
+            let mut x_front0 = -run_in;
+            if gm.is_some() && t_start < -SETTLE_S {
+                t_start = -SETTLE_S;
+                lead_s = SETTLE_S;
+                x_front0 = speed * (t_start - t_entry);
+            }
             (
                 t_entry,
                 t_start,
                 t_entry + (lb + ltr + run_out) / speed,
-                -run_in,
+                x_front0,
+                lead_s,
             )
         } else {
             // A standing train, centred on the bridge, for the record's duration.
             let xf = 0.5 * (lb + ltr);
-            (f64::NAN, 0.0, if gm.is_some() { gm_len } else { 2.0 }, xf)
+            (
+                f64::NAN,
+                0.0,
+                if gm.is_some() { gm_len } else { 2.0 },
+                xf,
+                0.0,
+            )
         };
         if let Some(d) = sc.duration_s {
             t_end = t_end.min(t_start + d);
@@ -418,10 +439,11 @@ impl Simulator {
                 m.track.irregularity.grid_step_m,
             )
         };
-        // For a moving train the irregularity fades in over half the run-in (smoothstep in time) and
-        // the indices count from 80 % of the run-in, so the start-up transient is not reported.
+        // For a moving train the irregularity fades in over half the lead time (the run-in, or the
+        // settling time before the record) and the indices count from 80 % of it, so the start-up
+        // transient is not reported.
         let (t_ramp, t_count) = if speed > 0.0 {
-            (0.5 * run_in / speed, t_start + 0.8 * run_in / speed)
+            (0.5 * lead_s, t_start + 0.8 * lead_s)
         } else {
             (0.0, t_start)
         };
@@ -471,6 +493,7 @@ impl Simulator {
         let con = &m.track.contact;
         let creep_up = CreepUpdate::new(con, speed, dt);
         let long_ratio = con.creep_longitudinal_n / con.creep_lateral_n;
+        let inv_delta_ref = 1.0 / creep_up.reference_compression(self.hertz_g);
         let lambda = con.conicity;
         let k_grav = con.gravitational_stiffness_n_per_m;
         let g_h = self.hertz_g;
@@ -487,11 +510,11 @@ impl Simulator {
         if flexible {
             for i in 0..nv {
                 for ws in 0..4 {
-                    if let Some(pt) = self.bridge.locate(x_front(0) - offsets[i][ws]) {
-                        for (side, _) in SIDES {
-                            let e_r = e_track + side * a0;
-                            self.bridge.add_load(&mut loads, &pt, -p0, 0.0, -p0 * e_r);
-                        }
+                    let rp = self.bridge.rail_points(x_front(0) - offsets[i][ws]);
+                    for (side, _) in SIDES {
+                        let e_r = e_track + side * a0;
+                        self.bridge
+                            .add_rail_load(&mut loads, &rp, -p0, 0.0, -p0 * e_r);
                     }
                 }
             }
@@ -512,10 +535,7 @@ impl Simulator {
             for ws in 0..4 {
                 let xw = x_front(0) - offsets[i][ws];
                 let irr = profile.at(xw).map(|r| r * irr_scale(0));
-                let dm = match self.bridge.locate(xw) {
-                    Some(p) => self.bridge.eval(&fd, &p),
-                    None => Default::default(),
-                };
+                let dm = self.bridge.eval_rail(&fd, &self.bridge.rail_points(xw));
                 wz[ws] = dm.w + dm.theta_x * e_track + irr[0];
                 wy[ws] = dm.v - dm.theta_x * h_rail + irr[1];
                 let s = base + (FIRST_WHEELSET + ws) * SLOTS;
@@ -579,39 +599,49 @@ impl Simulator {
             .collect();
         let mut cur_defl = 0.0f64;
 
+        let mut active = 0..0;
         let wall = Instant::now();
-        let psi = integ.psi;
-        let phi = integ.phi;
+        let zhai = Zhai {
+            dt,
+            psi: integ.psi,
+            phi: integ.phi,
+        };
+        let zhai_bridge = Zhai {
+            dt: dt * sub as f64,
+            ..zhai
+        };
         let floor = self.layout.floor_below_body_cg_m;
         let lc = m.vehicle.half_bogie_spacing_m;
         // Step k evaluates forces at time t_start + k·dt; k = 0 is the initial state.
         for k in 0..=n_steps {
             let t = t_start + dt * k as f64;
             if k > 0 {
-                zhai_predict(&mut xv, &mut vv, &av, &av_prev, dt, psi, phi, k == 1);
+                zhai.predict(&mut xv, &mut vv, &av, &av_prev, k == 1);
             }
             let macro_step = k % sub == 0;
             if flexible {
                 if macro_step {
                     if k > 0 {
-                        zhai_predict(
-                            &mut q,
-                            &mut qd,
-                            &qa,
-                            &qa_prev,
-                            dt * sub as f64,
-                            psi,
-                            phi,
-                            k == sub,
-                        );
+                        zhai_bridge.predict(&mut q, &mut qd, &qa, &qa_prev, k == sub);
                     }
-                    self.bridge.modal_to_field(&q, &mut fd);
-                    self.bridge.modal_to_field(&qd, &mut fv);
-                    cur_d.copy_from_slice(&fd);
-                    cur_v.copy_from_slice(&fv);
+                    // Only the spans under the train until the next bridge update are needed.
+                    let x_ahead = x_front(k) + speed * dt * sub as f64 + 1.0;
+                    let x_behind = x_front(k) - ltr - 1.0;
+                    active = if x_ahead < 0.0 || x_behind >= lb {
+                        0..0
+                    } else {
+                        self.bridge
+                            .span_rows(self.bridge.span_at(x_behind), self.bridge.span_at(x_ahead))
+                    };
+                    self.bridge
+                        .modal_to_fields([&q, &qd], [&mut fd, &mut fv], active.clone());
+                    for r in active.clone() {
+                        cur_d[r] = fd[r];
+                        cur_v[r] = fv[r];
+                    }
                 } else {
                     let tau = dt * (k % sub) as f64;
-                    for r in 0..rows {
+                    for r in active.clone() {
                         cur_d[r] = fd[r] + tau * (fv[r] + 0.5 * tau * fa[r]);
                         cur_v[r] = fv[r] + tau * fa[r];
                     }
@@ -636,20 +666,22 @@ impl Simulator {
                     let s = (FIRST_WHEELSET + ws) * SLOTS;
                     let xw = xf - offsets[i][ws];
                     let irr = profile.at(xw).map(|r| r * ramp);
-                    let pt = if flexible {
-                        self.bridge.locate(xw)
+                    let rp = self.bridge.rail_points(xw);
+                    let on_bridge = flexible && self.bridge.on_bridge(&rp);
+                    let (dm, dv) = if on_bridge {
+                        (
+                            self.bridge.eval_rail(&cur_d, &rp),
+                            self.bridge.eval_rail(&cur_v, &rp),
+                        )
                     } else {
-                        None
-                    };
-                    let (dm, dv) = match &pt {
-                        Some(p) => (self.bridge.eval(&cur_d, p), self.bridge.eval(&cur_v, p)),
-                        None => Default::default(),
+                        Default::default()
                     };
                     let y_track = dm.v - dm.theta_x * h_rail + irr[1];
                     if counting {
                         max_rel_lat = max_rel_lat.max((x[s + Y] - y_track).abs());
                     }
                     let ydot_rail = dv.v - dv.theta_x * h_rail;
+                    let mut ws_load = [0.0f64; 3];
                     for (si, (side, side_name)) in SIDES.iter().enumerate() {
                         let side = *side;
                         let e_r = e_track + side * a0;
@@ -658,7 +690,7 @@ impl Simulator {
                         let z_wheel = x[s + Z] + x[s + ROLL] * side * a0;
                         let delta = z_rail - z_wheel;
                         let wheel = i * 8 + ws * 2 + si;
-                        if !(delta < delta_limit) {
+                        if delta.is_nan() || delta >= delta_limit {
                             return Err(SimError::Diverged {
                                 t_s: t,
                                 location: format!(
@@ -683,16 +715,22 @@ impl Simulator {
                         let rate_y = (v[s + Y] - ydot_rail) - speed * x[s + YAW];
                         let rate_x =
                             -side * (speed * lambda * (x[s + Y] - y_track) / r0 + a0 * v[s + YAW]);
-                        let fc = creep_up.step(&mut creep[wheel], [rate_x, rate_y], n, long_ratio);
+                        let fc = creep_up.step_scaled(
+                            &mut creep[wheel],
+                            [rate_x, rate_y],
+                            n,
+                            long_ratio,
+                            delta * inv_delta_ref,
+                        );
                         // Gravitational stiffness: the lateral resultant of the normal forces on the
                         // profiled treads, lumped and proportional to this wheel's share of the load.
                         let f_grav = -0.5 * k_grav * (n / p0) * (x[s + Y] - y_track);
                         let fy = fc[1] + f_fl + f_grav;
                         apply_force(&mut force, s, &[0.0, side * a0, -r0], &[fc[0], fy, n]);
-                        if let Some(p) = &pt {
-                            self.bridge
-                                .add_load(&mut loads, p, -n, -fy, -n * e_r + fy * h_rail);
-                        }
+                        // The wheelset's load on the deck, summed over both wheels.
+                        ws_load[0] -= n;
+                        ws_load[1] -= fy;
+                        ws_load[2] += -n * e_r + fy * h_rail;
                         // Indices of this wheel.
                         let qf = q_filt[wheel].push(fy);
                         let pf = p_filt[wheel].push(n);
@@ -718,6 +756,10 @@ impl Simulator {
                         } else {
                             wheel_lift = true;
                         }
+                    }
+                    if on_bridge {
+                        self.bridge
+                            .add_rail_load(&mut loads, &rp, ws_load[0], ws_load[1], ws_load[2]);
                     }
                 }
                 // Accelerations: M⁻¹F, gravity and the ground-motion inertia load.
@@ -788,31 +830,33 @@ impl Simulator {
                 if k == 0 {
                     qa_prev.copy_from_slice(&qa);
                 }
-                self.bridge.modal_to_field(&qa, &mut fa);
+                self.bridge
+                    .modal_to_fields([&qa], [&mut fa], active.clone());
                 cur_defl = 0.0;
                 for (s, &r) in mid_rows.iter().enumerate() {
-                    let w = -fd[r];
+                    let w = -self.bridge.modal_row(&q, r);
                     cur_defl = cur_defl.max(w);
                     peak_defl.offer(w * 1000.0, || s + 1);
-                    peak_deck_v = peak_deck_v.max((fa[r] + agz).abs());
-                    peak_deck_l = peak_deck_l.max((fa[r + 2] + agy).abs());
+                    let av = self.bridge.modal_row(&qa, r);
+                    let al = self.bridge.modal_row(&qa, r + 2);
+                    peak_deck_v = peak_deck_v.max((av + agz).abs());
+                    peak_deck_l = peak_deck_l.max((al + agy).abs());
                 }
             }
-            if let Some(h) = hist.as_mut() {
-                if k % every == 0 {
-                    h.t_s.push(t);
-                    h.ground_lat_gal.push(agy / GAL_IN_M_PER_S2);
-                    h.ground_vert_gal.push(agz / GAL_IN_M_PER_S2);
-                    h.max_qp.push(step_max_qp);
-                    h.max_lateral_force_kn.push(step_max_q / 1000.0);
-                    h.min_wheel_load_kn.push(step_min_p / 1000.0);
-                    h.max_body_lat_acc_g.push(step_max_body);
-                    h.max_midspan_deflection_mm.push(cur_defl * 1000.0);
-                }
+            if let Some(h) = hist.as_mut()
+                && k % every == 0
+            {
+                h.t_s.push(t);
+                h.ground_lat_gal.push(agy / GAL_IN_M_PER_S2);
+                h.ground_vert_gal.push(agz / GAL_IN_M_PER_S2);
+                h.max_qp.push(step_max_qp);
+                h.max_lateral_force_kn.push(step_max_q / 1000.0);
+                h.min_wheel_load_kn.push(step_min_p / 1000.0);
+                h.max_body_lat_acc_g.push(step_max_body);
+                h.max_midspan_deflection_mm.push(cur_defl * 1000.0);
             }
         }
         let wall_s = wall.elapsed().as_secs_f64();
-        let _ = rows;
         Ok(RunResult {
             max_qp: peak_qp.value,
             max_qp_at: peak_qp.at,
