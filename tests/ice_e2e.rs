@@ -176,9 +176,12 @@ fn check_config_json_has_stable_keys() {
         .unwrap();
     assert!(out.status.success());
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert_eq!(v["eat"]["source"], "paper");
+    // The default is the simulator, loaded from the committed sim-cache entry.
+    assert_eq!(v["eat"]["source"], "simulate");
+    assert_eq!(v["eat"]["cache"], "hit");
+    assert_eq!(v["eat"]["cache_key"].as_str().unwrap().len(), 64);
     assert_eq!(v["eat"]["table"][0]["speed_kmh"], 0.0);
-    assert_eq!(v["eat"]["table"][0]["eat_gal"], 60.0);
+    assert!(v["eat"]["table"][0]["eat_gal"].as_f64().unwrap() > 0.0);
     assert_eq!(v["vote"]["k"], 2);
     assert_eq!(v["vote"]["n"], 3);
     assert_eq!(v["line_max_speed_kmh"], 350.0);
@@ -218,6 +221,9 @@ fn demo_json_reports_the_alarm_with_latency() {
         assert!(!alarm[key].is_null(), "{key} missing in {alarm}");
     }
     assert_eq!(alarm["speed_kmh"], 350.0);
-    assert_eq!(alarm["threshold_gal"], 36.0);
-    assert!(alarm["pga_gal"].as_f64().unwrap() >= 36.0);
+    // The threshold is the one the demo announced (the embedded default's EAT at 350 km/h).
+    let start = lines.iter().find(|l| l["event"] == "start").expect("a start line");
+    let announced = start["threshold_gal"].as_f64().unwrap() as f32;
+    assert_eq!(alarm["threshold_gal"].as_f64().unwrap() as f32, announced);
+    assert!(alarm["pga_gal"].as_f64().unwrap() >= alarm["threshold_gal"].as_f64().unwrap());
 }

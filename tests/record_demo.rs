@@ -50,15 +50,16 @@ fn demo_leaves_an_episode_that_inspect_and_replay_read() {
     assert_eq!(e["sensors"].as_array().unwrap().len(), 3);
     assert_eq!(e["trains"][0]["max_speed_kmh"], 350.0);
     assert_eq!(e["gaps"], 0);
-    // The brake alarm (level 0) at EAT(350 km/h) = 36 Gal, with a measured latency.
+    // The brake alarm (level 0) at the default EAT(350 km/h), with a measured latency.
     let brake = e["alarms"]
         .as_array()
         .unwrap()
         .iter()
         .find(|a| a["level"] == 0 && a["state"] == "raised")
         .expect("brake alarm in the episode");
-    assert_eq!(brake["threshold_gal"], 36.0);
-    assert!(brake["pga_gal"].as_f64().unwrap() >= 36.0);
+    let eat_350 = railquake::config::Config::embedded_default().unwrap().eat.lookup(350.0).eat_gal as f32;
+    assert_eq!(brake["threshold_gal"].as_f64().unwrap() as f32, eat_350);
+    assert!(brake["pga_gal"].as_f64().unwrap() >= f64::from(eat_350));
     assert!(brake["t_ns"].as_u64().unwrap() >= brake["sample_t_ns"].as_u64().unwrap());
     assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
 

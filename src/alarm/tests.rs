@@ -16,7 +16,9 @@ fn ns(t_s: f64) -> u64 {
 
 /// The default config with text edits applied (each `(from, to)` must occur).
 fn config(edits: &[(&str, &str)]) -> Config {
-    let mut text = DEFAULT_CONFIG_TOML.to_owned();
+    // The paper's Eq. 4.1 thresholds (36 Gal at 350 km/h), so that these tests do not depend on the
+    // simulator's numbers; the simulated default is tested on its own.
+    let mut text = DEFAULT_CONFIG_TOML.replacen("source = \"simulate\"", "source = \"paper\"", 1);
     for (from, to) in edits {
         assert!(text.contains(from), "edit target {from:?} not in config");
         text = text.replacen(from, to, 1);

@@ -166,7 +166,7 @@ pub fn cache_key(spec: &SimulateSpec, model: &Model) -> Result<String, SimulateE
     }
     let mut k = KeyBuilder::default()
         .part("sim_model_version", &SIM_MODEL_VERSION.to_le_bytes())
-        .part("model", &json(model)?)
+        .part("model", model.canonical_json()?.as_bytes())
         .part("sweep", &json(&spec.sweep)?)
         .part("simplify", &json(&spec.simplify)?);
     for m in &spec.motions {

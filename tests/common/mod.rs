@@ -19,11 +19,15 @@ pub fn unique_prefix(tag: &str) -> String {
 
 /// The default config text with edits applied and the given prefix.
 pub fn config_text(prefix: &str, edits: &[(&str, &str)]) -> String {
-    let mut text = DEFAULT_CONFIG_TOML.replacen(
-        "service_prefix = \"railquake\"",
-        &format!("service_prefix = \"{prefix}\""),
-        1,
-    );
+    // The paper's Eq. 4.1 thresholds (36 Gal at 350 km/h), so that these tests do not depend on the
+    // simulator's numbers; the simulated default is tested on its own.
+    let mut text = DEFAULT_CONFIG_TOML
+        .replacen(
+            "service_prefix = \"railquake\"",
+            &format!("service_prefix = \"{prefix}\""),
+            1,
+        )
+        .replacen("source = \"simulate\"", "source = \"paper\"", 1);
     for (from, to) in edits {
         assert!(text.contains(from), "{from:?}");
         text = text.replacen(from, to, 1);

@@ -21,7 +21,10 @@ pub fn test_config() -> Config {
 /// [`test_config`] with further `(from, to)` text edits.
 pub fn test_config_with(extra: &[(&str, &str)]) -> Config {
     let mut text = DEFAULT_CONFIG_TOML.to_owned();
+    // The paper's Eq. 4.1 thresholds (36 Gal at 350 km/h), so that these tests do not depend on the
+    // simulator's numbers; the simulated default is tested on its own.
     let mut edits = vec![
+        ("source = \"simulate\"", "source = \"paper\""),
         ("pre_s = 10.0", "pre_s = 2.0"),
         ("post_s = 20.0", "post_s = 2.0"),
         ("release_after_s = 30.0", "release_after_s = 1.5"),
