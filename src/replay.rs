@@ -3,8 +3,9 @@
 //!
 //! Sources: a strong-motion record (PEER `.AT2`, K-NET/KiK-net ASCII, two-column CSV — read by
 //! [`crate::sim::ground::load_record`]), a `candump -l` log (replayed frame by frame with its own
-//! timing), or `noise:<rms_gal>` (seeded white noise, for a sensor that sees nothing). MCAP episodes
-//! replay offline into the engine (`--offline`, see [`crate::record`]).
+//! timing), `noise:<rms_gal>` (seeded white noise, for a sensor that sees nothing), or an MCAP
+//! episode (its recorded samples and train reports at their recorded times; with `--offline` it is
+//! fed into a fresh engine instead, see [`crate::record::replay`]).
 //!
 //! Pacing: each frame is sent at its own time divided by `--speedup`, and never faster than
 //! `--max-rate-fps`, so that a receiver's socket buffer (~200 frames on vcan) is not overrun.
@@ -138,8 +139,14 @@ pub struct ReplaySummary {
 /// One thing to send, at a time relative to the start of the pass.
 #[derive(Debug, Clone, Copy)]
 enum Item {
-    Accel { sensor_id: u32, accel_gal: [f32; 3] },
+    Accel {
+        sensor_id: u32,
+        accel_gal: [f32; 3],
+    },
+    /// A train report from `--train-kmh`.
     Train,
+    /// A recorded train report (MCAP source).
+    Report(TrainReport),
     Raw(RawFrame),
 }
 
@@ -185,7 +192,45 @@ fn timeline(args: &ReplayArgs) -> Result<(Vec<(f64, Item)>, f64), ReplayError> {
         .unwrap_or(false);
     let mut pga_gal = 0.0;
     let mut end_s;
-    if is_candump {
+    let is_mcap = args.source.ends_with(".mcap") || args.source.ends_with(".mcap.part");
+    if is_mcap {
+        // A recorded episode: its samples and train reports, at their recorded receive times.
+        let ep = crate::record::reader::read_episode(path)
+            .map_err(|e| ReplayError::Usage(e.to_string()))?;
+        let decoded = ep
+            .decoded()
+            .map_err(|e| ReplayError::Usage(e.to_string()))?;
+        let t0 = decoded.first().map_or(0, |(r, _)| r.log_time);
+        end_s = 0.0;
+        for (r, d) in decoded {
+            let t = r.log_time.saturating_sub(t0) as f64 / 1e9;
+            match d {
+                crate::record::reader::Decoded::Accel(a) => {
+                    let h = f64::from(a.accel_gal[0]).hypot(f64::from(a.accel_gal[1]));
+                    pga_gal = f64::max(pga_gal, h);
+                    items.push((
+                        t,
+                        Item::Accel {
+                            sensor_id: a.sensor_id,
+                            accel_gal: a.accel_gal,
+                        },
+                    ));
+                }
+                crate::record::reader::Decoded::Train(m) => items.push((
+                    t,
+                    Item::Report(TrainReport {
+                        t_ns: 0,
+                        position_m: m.position_m,
+                        train_id: m.train_id,
+                        speed_kmh: m.speed_kmh,
+                        flags: m.flags,
+                    }),
+                )),
+                _ => continue,
+            }
+            end_s = t;
+        }
+    } else if is_candump {
         let text = std::fs::read_to_string(path).map_err(|source| ReplayError::Io {
             path: args.source.clone(),
             source,
@@ -382,13 +427,16 @@ pub fn run(args: &ReplayArgs, out: &mut dyn Write) -> Result<ReplaySummary, Repl
                         Target::Ice(c) => c.accel.send(payload::AccelSample::from(sample)).is_ok(),
                     }
                 }
-                (Item::Train, target) => {
-                    let report = TrainReport {
-                        t_ns: now_ns,
-                        position_m: 0.0,
-                        train_id: args.train_id,
-                        speed_kmh: args.train_kmh.unwrap_or(0.0),
-                        flags: train_flags::IN_ZONE,
+                (it @ (Item::Train | Item::Report(_)), target) => {
+                    let report = match it {
+                        Item::Report(r) => TrainReport { t_ns: now_ns, ..r },
+                        _ => TrainReport {
+                            t_ns: now_ns,
+                            position_m: 0.0,
+                            train_id: args.train_id,
+                            speed_kmh: args.train_kmh.unwrap_or(0.0),
+                            flags: train_flags::IN_ZONE,
+                        },
                     };
                     summary.train_reports += 1;
                     train_seq = train_seq.wrapping_add(1);

@@ -222,7 +222,10 @@ fn demo_json_reports_the_alarm_with_latency() {
     }
     assert_eq!(alarm["speed_kmh"], 350.0);
     // The threshold is the one the demo announced (the embedded default's EAT at 350 km/h).
-    let start = lines.iter().find(|l| l["event"] == "start").expect("a start line");
+    let start = lines
+        .iter()
+        .find(|l| l["event"] == "start")
+        .expect("a start line");
     let announced = start["threshold_gal"].as_f64().unwrap() as f32;
     assert_eq!(alarm["threshold_gal"].as_f64().unwrap() as f32, announced);
     assert!(alarm["pga_gal"].as_f64().unwrap() >= alarm["threshold_gal"].as_f64().unwrap());
