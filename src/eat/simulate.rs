@@ -307,3 +307,29 @@ pub fn rebase(spec: &mut SimulateSpec, base: &Path) {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The sim-cache entry for the embedded default config is committed, so a fresh checkout starts
+    /// instantly. If this fails, the model, the default sweep or SIM_MODEL_VERSION changed: run
+    /// `cargo run --release -- simulate eat` and commit the new file under sim-cache/.
+    #[test]
+    fn committed_sim_cache_matches_the_default_config() {
+        let text = crate::config::DEFAULT_CONFIG_TOML;
+        assert!(text.contains("source = \"simulate\""));
+        let cfg = crate::config::Config::from_toml_with_eat(text, "default", EatTable::paper()).unwrap();
+        let spec = cfg.eat_simulate.unwrap().spec;
+        let model = load_model(&spec).unwrap();
+        let key = cache_key(&spec, &model).unwrap();
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("sim-cache");
+        match cache::load(&dir, &key, SIM_MODEL_VERSION) {
+            Lookup::Hit(r) => assert!(r.table.len() >= 2),
+            other => panic!(
+                "no valid sim-cache entry for the default config (key {key}): {other:?}; run \
+                 `cargo run --release -- simulate eat` and commit sim-cache/"
+            ),
+        }
+    }
+}
