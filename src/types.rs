@@ -133,4 +133,8 @@ pub struct Status {
     pub sequence_gaps: u64,
     /// Total input faults (bad frames, bus errors, overflows, link losses).
     pub input_faults: u64,
+    /// Where the EAT table came from: 0 paper, 1 table, 2 simulate.
+    pub eat_source: u32,
+    /// First 16 hex digits of the sim-cache key as a number (0 unless simulated).
+    pub eat_cache_key: u64,
 }

@@ -40,6 +40,8 @@ fn decode_and_encode_allocate_nothing() {
         rejected_samples: 0,
         sequence_gaps: 0,
         input_faults: 0,
+        eat_source: 0,
+        eat_cache_key: 0,
     };
     let frames: [(u32, &[u8]); 6] = [
         (0x201, &[1, 0, 2, 0, 3, 0, 4, 0]),

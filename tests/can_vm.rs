@@ -191,6 +191,8 @@ fn status(healthy: u32, active_alarms: u32) -> Status {
         rejected_samples: 0,
         sequence_gaps: 0,
         input_faults: 0,
+        eat_source: 0,
+        eat_cache_key: 0,
     }
 }
 

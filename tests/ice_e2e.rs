@@ -91,6 +91,11 @@ fn in_process_daemon_raises_for_350_kmh_and_not_for_quiet() {
         heartbeats.push(s);
     }
     assert!(!heartbeats.is_empty());
+    assert_eq!(
+        heartbeats[0].eat_source, 0,
+        "the test config uses Eq. 4.1 (paper)"
+    );
+    assert_eq!(heartbeats[0].eat_cache_key, 0);
     daemon.request_shutdown();
     let summary = daemon.join().unwrap();
     assert_eq!(summary.samples, 200);
@@ -229,4 +234,32 @@ fn demo_json_reports_the_alarm_with_latency() {
     let announced = start["threshold_gal"].as_f64().unwrap() as f32;
     assert_eq!(alarm["threshold_gal"].as_f64().unwrap() as f32, announced);
     assert!(alarm["pga_gal"].as_f64().unwrap() >= alarm["threshold_gal"].as_f64().unwrap());
+}
+
+#[test]
+fn heartbeat_names_the_simulated_table_and_its_cache_key() {
+    // The embedded default takes EAT(V) from the simulator (committed sim-cache entry).
+    let mut cfg = railquake::config::Config::embedded_default().unwrap();
+    let key = cfg
+        .eat
+        .provenance()
+        .cache_key
+        .clone()
+        .expect("a simulated table has a cache key");
+    let prefix = common::unique_prefix("eatstatus");
+    cfg.iceoryx2.service_prefix = prefix.clone();
+    let mut daemon = Daemon::start(cfg, StartOptions::default()).unwrap();
+    let client = Client::connect("rqtest-eatstatus", &prefix).unwrap();
+    let t0 = Instant::now();
+    let status = loop {
+        client.status.wait(Duration::from_millis(50));
+        if let Some(s) = client.status.receive().unwrap() {
+            break s;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(10), "no heartbeat");
+    };
+    daemon.request_shutdown();
+    daemon.join().unwrap();
+    assert_eq!(status.eat_source, 2);
+    assert_eq!(format!("{:016x}", status.eat_cache_key), key[..16]);
 }

@@ -360,6 +360,8 @@ pub struct Engine {
     next_due_ns: TimeNs,
     /// Bit set of inputs whose link is down (input index < 64).
     links_down: u64,
+    /// The sim-cache key's first 64 bits (0 unless the table was simulated), for the status.
+    eat_cache_key: u64,
     /// Until then, sensors that never delivered a sample do not trigger the fail-safe alarm.
     grace_until_ns: TimeNs,
     counters: Counters,
@@ -425,6 +427,13 @@ impl Engine {
             train_overflow_until_ns: 0,
             next_due_ns: 0,
             links_down: 0,
+            eat_cache_key: cfg
+                .eat
+                .provenance()
+                .cache_key
+                .as_deref()
+                .and_then(|k| u64::from_str_radix(k.get(..16)?, 16).ok())
+                .unwrap_or(0),
             grace_until_ns: start_ns.saturating_add(s_to_ns(cfg.health.startup_grace_s)),
             counters: Counters::default(),
             s,
@@ -824,6 +833,12 @@ impl Engine {
             rejected_samples: self.counters.rejected,
             sequence_gaps: self.counters.gaps,
             input_faults: self.counters.input_faults,
+            eat_source: match self.eat.provenance().source {
+                crate::eat::EatSource::Paper => 0,
+                crate::eat::EatSource::Table => 1,
+                crate::eat::EatSource::Simulate => 2,
+            },
+            eat_cache_key: self.eat_cache_key,
         }
     }
 

@@ -319,7 +319,8 @@ mod tests {
     fn committed_sim_cache_matches_the_default_config() {
         let text = crate::config::DEFAULT_CONFIG_TOML;
         assert!(text.contains("source = \"simulate\""));
-        let cfg = crate::config::Config::from_toml_with_eat(text, "default", EatTable::paper()).unwrap();
+        let cfg =
+            crate::config::Config::from_toml_with_eat(text, "default", EatTable::paper()).unwrap();
         let spec = cfg.eat_simulate.unwrap().spec;
         let model = load_model(&spec).unwrap();
         let key = cache_key(&spec, &model).unwrap();

@@ -74,7 +74,7 @@ pub struct BrakeAlarm {
     pub reserved: u32,
 }
 
-/// The heartbeat (`railquake/status`), at least once a second. 80 bytes.
+/// The heartbeat (`railquake/status`), at least once a second. 96 bytes.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("Status")]
@@ -107,6 +107,12 @@ pub struct Status {
     pub counter: u32,
     /// Input faults so far (bad frames, bus errors, kernel drops, link losses).
     pub input_faults: u64,
+    /// First 16 hex digits of the sim-cache key of the EAT table, as a number (0 unless simulated).
+    pub eat_cache_key: u64,
+    /// Where the EAT table came from: 0 paper (Eq. 4.1), 1 table (config), 2 simulate.
+    pub eat_source: u32,
+    /// Zero.
+    pub reserved: u32,
 }
 
 /// Mode value of the last heartbeat sent on shutdown.
@@ -222,6 +228,9 @@ impl Status {
             trains_in_zone: s.trains_in_zone,
             counter,
             input_faults: s.input_faults,
+            eat_cache_key: s.eat_cache_key,
+            eat_source: s.eat_source,
+            reserved: 0,
         }
     }
 }
@@ -251,7 +260,9 @@ mod tests {
         assert_eq!(offset_of!(BrakeAlarm, train_id), 24);
         assert_eq!(offset_of!(BrakeAlarm, pga_gal), 40);
         assert_eq!(offset_of!(BrakeAlarm, reserved), 52);
-        assert_eq!(size_of::<Status>(), 80);
+        assert_eq!(size_of::<Status>(), 96);
+        assert_eq!(offset_of!(Status, eat_cache_key), 80);
+        assert_eq!(offset_of!(Status, eat_source), 88);
         assert_eq!(offset_of!(Status, mode), 40);
         assert_eq!(offset_of!(Status, counter), 68);
         assert_eq!(offset_of!(Status, input_faults), 72);

@@ -902,6 +902,8 @@ mod tests {
             rejected_samples: 0,
             sequence_gaps: 0,
             input_faults: 0,
+            eat_source: 0,
+            eat_cache_key: 0,
         };
         let h = codec().encode_heartbeat(&st, 9);
         assert_eq!(
