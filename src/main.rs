@@ -169,6 +169,12 @@ fn real_main(cli: Cli) -> Result<(), Failure> {
         }
         // --- record (issue 5) ---
         Command::Inspect(args) => {
+            if !args.path.exists() {
+                return Err(usage(anyhow::anyhow!(
+                    "{}: no such file or directory",
+                    args.path.display()
+                )));
+            }
             let mut out = std::io::stdout().lock();
             match railquake::record::cli::inspect(&args, &mut out) {
                 Ok(_) => Ok(()),
@@ -179,6 +185,12 @@ fn real_main(cli: Cli) -> Result<(), Failure> {
         Command::Replay(args) if args.offline => {
             let mut out = std::io::stdout().lock();
             let file = std::path::Path::new(&args.source);
+            if !file.is_file() {
+                return Err(usage(anyhow::anyhow!(
+                    "{}: no such episode file",
+                    file.display()
+                )));
+            }
             let report = railquake::record::replay::offline(file, &mut out, args.json)?;
             if report.raises_match {
                 Ok(())
