@@ -1596,7 +1596,7 @@ mod tests {
                 "at most 1 ms",
             ),
             (
-                "source = \"paper\"",
+                "source = \"simulate\"",
                 "source = \"guess\"",
                 "source = \"guess\"",
                 "expected \"paper\"",
@@ -1678,7 +1678,7 @@ mod tests {
     #[test]
     fn table_source_validates_monotonicity() {
         let text = with(
-            "source = \"paper\"",
+            "source = \"simulate\"",
             "source = \"table\"\ntable = [\n  { speed_kmh = 0.0, eat_gal = 50.0 },\n  { speed_kmh = 200.0, eat_gal = 70.0 },\n]",
         );
         let err = Config::from_toml(&text, "x.toml").unwrap_err().to_string();

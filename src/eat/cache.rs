@@ -109,10 +109,16 @@ pub fn load(dir: &Path, key: &str, sim_model_version: u32) -> Lookup {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Lookup::Miss,
         Err(e) => return Lookup::Invalid(format!("{}: {e}", path.display())),
     };
-    let entry: Entry = match serde_json::from_str(&text) {
+    load_text(&text, key, sim_model_version, &path.display().to_string())
+}
+
+/// Checks an entry's text (from a file, or built into the binary) against a key; `origin` names
+/// it in the reason when it cannot be trusted.
+pub fn load_text(text: &str, key: &str, sim_model_version: u32, origin: &str) -> Lookup {
+    let entry: Entry = match serde_json::from_str(text) {
         Ok(e) => e,
         Err(e) => {
-            return Lookup::Invalid(format!("{}: not a valid cache entry: {e}", path.display()));
+            return Lookup::Invalid(format!("{origin}: not a valid cache entry: {e}"));
         }
     };
     let why = if entry.format != CACHE_FORMAT {
@@ -143,7 +149,7 @@ pub fn load(dir: &Path, key: &str, sim_model_version: u32) -> Lookup {
         }
     };
     match why {
-        Some(w) => Lookup::Invalid(format!("{}: {w}", path.display())),
+        Some(w) => Lookup::Invalid(format!("{origin}: {w}")),
         None => Lookup::Hit(Box::new(entry.result)),
     }
 }

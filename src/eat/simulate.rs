@@ -25,6 +25,11 @@ pub fn embedded_model() -> Result<Model, SimError> {
     )
 }
 
+/// The committed sim-cache entry of the embedded default config, built into the binary. When the
+/// model or the default sweep changes, `committed_sim_cache_matches_the_default_config` fails and
+/// says how to regenerate it (then update this path).
+const EMBEDDED_DEFAULT_ENTRY: &str = include_str!("../../sim-cache/eat-99b70cde1121da52.json");
+
 /// One ground motion of the set.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -199,7 +204,21 @@ pub fn resolve(
     let model = load_model(spec)?;
     let key = cache_key(spec, &model)?;
     let path = cache::path_of(&spec.cache_dir, &key);
-    let reason = match cache::load(&spec.cache_dir, &key, SIM_MODEL_VERSION) {
+    let mut lookup = cache::load(&spec.cache_dir, &key, SIM_MODEL_VERSION);
+    if matches!(lookup, Lookup::Miss) {
+        // The entry of the embedded default is built into the binary, so the default config starts
+        // instantly from any working directory.
+        let built_in = cache::load_text(
+            EMBEDDED_DEFAULT_ENTRY,
+            &key,
+            SIM_MODEL_VERSION,
+            "<built-in>",
+        );
+        if let Lookup::Hit(r) = built_in {
+            lookup = Lookup::Hit(r);
+        }
+    }
+    let reason = match lookup {
         Lookup::Hit(result) => {
             let table = table_of(&result.table, &key)?;
             return Ok(Resolved {
@@ -332,5 +351,17 @@ mod tests {
                  `cargo run --release -- simulate eat` and commit sim-cache/"
             ),
         }
+        // The same entry is built into the binary.
+        let built_in = cache::load_text(
+            EMBEDDED_DEFAULT_ENTRY,
+            &key,
+            SIM_MODEL_VERSION,
+            "<built-in>",
+        );
+        assert!(
+            matches!(built_in, Lookup::Hit(_)),
+            "EMBEDDED_DEFAULT_ENTRY in src/eat/simulate.rs must name sim-cache/eat-{}.json",
+            &key[..16]
+        );
     }
 }
