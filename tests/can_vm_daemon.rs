@@ -277,60 +277,58 @@ fn two_out_of_three_with_one_sensor_replaying_noise() {
     watch(&dump, Duration::from_secs(30), |f| {
         f.iter().any(|(id, _)| *id == 0x081)
     });
-    // El Centro on sensor 1 only, noise on 2 and 3: one vote of two, no brake alarm.
-    let quake = replay(
-        &cfg,
-        vcan.name,
-        EL_CENTRO,
-        "1",
-        &[
-            "--scale-to-pga-gal",
-            "98.0665",
-            "--train-kmh",
-            "350",
-            "--train-id",
-            "7",
-        ],
-    );
-    let n1 = replay(&cfg, vcan.name, "noise:0.5", "2,3", &["--loop"]);
-    let frames = watch(&dump, Duration::from_secs(90), |f| {
-        f.iter().filter(|(id, _)| *id == 0x201).count() >= 5372
-    });
+    // El Centro on sensor 1 only, noise on 2 and 3 (one replay each, so that sensor 3's noise can
+    // go on while sensor 2 switches to the quake): one vote of two, no brake alarm.
+    let el_centro = |sensors: &str| {
+        replay(
+            &cfg,
+            vcan.name,
+            EL_CENTRO,
+            sensors,
+            &[
+                "--scale-to-pga-gal",
+                "98.0665",
+                "--train-kmh",
+                "350",
+                "--train-id",
+                "7",
+            ],
+        )
+    };
+    let noise3 = replay(&cfg, vcan.name, "noise:0.5", "3", &["--loop"]);
+    let noise2 = replay(&cfg, vcan.name, "noise:0.5", "2", &["--loop"]);
+    let quake = el_centro("1");
+    // candump's own buffer may drop frames under TCG, so the replay's exit (not a frame count)
+    // says when the quake is over; the candump channel keeps every line it did read.
     quake.wait_success();
-    let frames: Vec<_> = frames
-        .into_iter()
-        .chain(watch(&dump, Duration::from_secs(1), |_| false))
-        .collect();
+    let frames = watch(&dump, Duration::from_secs(2), |_| false);
+    assert!(
+        frames.iter().any(|(id, _)| *id == 0x201),
+        "no quake frames seen"
+    );
     assert!(
         brake_raised(&frames).is_none(),
         "1 of 3 sensors must not raise a 2oo3 brake alarm"
     );
-    drop(n1);
-    // El Centro on sensors 1 and 2, noise on 3: two votes, brake alarm.
-    let quake = replay(
-        &cfg,
-        vcan.name,
-        EL_CENTRO,
-        "1,2",
-        &[
-            "--scale-to-pga-gal",
-            "98.0665",
-            "--train-kmh",
-            "350",
-            "--train-id",
-            "7",
-        ],
-    );
-    let n2 = replay(&cfg, vcan.name, "noise:0.5", "3", &["--loop"]);
-    let frames = watch(&dump, Duration::from_secs(90), |f| {
+    // El Centro on sensors 1 and 2, noise on 3: two votes, brake alarm. Sensor 2 switches from
+    // noise to the quake within its stale time, so no sensor is lost on the way.
+    drop(noise2);
+    let quake = el_centro("1,2");
+    let frames = watch(&dump, Duration::from_secs(120), |f| {
         brake_raised(f).is_some()
     });
     assert!(
         brake_raised(&frames).is_some(),
         "2 of 3 sensors must raise the brake alarm"
     );
+    let raise = &frames[brake_raised(&frames).unwrap()];
+    assert!(
+        alarm(&raise.1).3 >= 36.0,
+        "raised at {} Gal",
+        alarm(&raise.1).3
+    );
+    drop(noise3);
     quake.wait_success();
-    drop(n2);
     stop(daemon);
 }
 
