@@ -444,6 +444,15 @@ pub struct SimulateInfo {
     pub cache_file: PathBuf,
 }
 
+/// What a config's EAT table comes from, unresolved (see [`Config::eat_spec`]).
+#[derive(Debug, Clone)]
+pub enum EatSpec {
+    /// `eat.source = "simulate"`: the spec to resolve.
+    Simulate(Box<crate::eat::simulate::SimulateSpec>),
+    /// Another source (`paper` or `table`).
+    Other(crate::eat::EatSource),
+}
+
 /// The validated configuration.
 #[derive(Debug, Clone, Serialize)]
 pub struct Config {
@@ -505,6 +514,7 @@ impl Config {
             file: &path.display().to_string(),
             base,
             eat_override: None,
+            resolve_eat: true,
         }
         .run()
     }
@@ -517,6 +527,7 @@ impl Config {
             file,
             base: Path::new("."),
             eat_override: None,
+            resolve_eat: true,
         }
         .run()
     }
@@ -533,8 +544,45 @@ impl Config {
             file,
             base: Path::new("."),
             eat_override: Some(eat),
+            resolve_eat: true,
         }
         .run()
+    }
+
+    /// Validates a config (a file, or the embedded default for `None`) without resolving its EAT
+    /// table, and returns what the table would be computed from: for `railquake simulate eat`, which
+    /// resolves it itself (with a progress bar, or forced).
+    pub fn eat_spec(path: Option<&Path>) -> Result<EatSpec, ConfigError> {
+        let (text, file, base) = match path {
+            Some(p) => (
+                std::fs::read_to_string(p).map_err(|source| ConfigError::Read {
+                    path: p.to_owned(),
+                    source,
+                })?,
+                p.display().to_string(),
+                p.parent()
+                    .filter(|d| !d.as_os_str().is_empty())
+                    .unwrap_or(Path::new("."))
+                    .to_owned(),
+            ),
+            None => (
+                DEFAULT_CONFIG_TOML.to_owned(),
+                DEFAULT_CONFIG_NAME.to_owned(),
+                PathBuf::from("."),
+            ),
+        };
+        let config = Validator {
+            text: &text,
+            file: &file,
+            base: &base,
+            eat_override: None,
+            resolve_eat: false,
+        }
+        .run()?;
+        Ok(match config.eat_simulate {
+            Some(info) => EatSpec::Simulate(Box::new(info.spec)),
+            None => EatSpec::Other(config.eat.provenance().source),
+        })
     }
 
     /// Number of configured sensors (n of k-out-of-n).
@@ -735,6 +783,10 @@ struct Validator<'a> {
     base: &'a Path,
     /// A table to use instead of computing one.
     eat_override: Option<EatTable>,
+    /// Whether `eat.source = "simulate"` is resolved (cache or simulator). When false the spec is
+    /// validated and the table left as a placeholder; only [`Config::eat_spec`] uses that, and it
+    /// never hands the placeholder out.
+    resolve_eat: bool,
 }
 
 impl Validator<'_> {
@@ -1513,6 +1565,16 @@ impl Validator<'_> {
                 cache_file,
             };
             return Ok((table.clone(), Some(info)));
+        }
+        if !self.resolve_eat {
+            // Config::eat_spec keeps only the spec; this table is never used.
+            let info = SimulateInfo {
+                spec,
+                cache_key: String::new(),
+                cache: "not resolved".into(),
+                cache_file: PathBuf::new(),
+            };
+            return Ok((EatTable::paper(), Some(info)));
         }
         let last = std::sync::atomic::AtomicUsize::new(0);
         let progress = |done: usize, total: usize| {

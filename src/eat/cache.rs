@@ -264,6 +264,23 @@ mod tests {
     }
 
     #[test]
+    fn computed_values_load_bit_identical() {
+        // Values as a computation produces them (not short decimals): without serde_json's
+        // `float_roundtrip` some parse 1 ULP off, the checksum fails and every hit is a miss.
+        let dir = tempfile::tempdir().unwrap();
+        let mut r = result();
+        r.wall_s = 0.1 + 0.2;
+        r.table = (0..200)
+            .map(|i| (f64::from(i), 60.0 / (1.0 + f64::from(i).sqrt() / 7.0)))
+            .collect();
+        store(dir.path(), "k", 1, &r).unwrap();
+        match load(dir.path(), "k", 1) {
+            Lookup::Hit(got) => assert_eq!(*got, r),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
     fn key_parts_are_unambiguous() {
         let a = KeyBuilder::default().part("a", b"bc").finish();
         let b = KeyBuilder::default().part("ab", b"c").finish();

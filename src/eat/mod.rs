@@ -6,7 +6,9 @@
 //! says so (the engine raises a health warning).
 
 pub mod cache;
+pub mod cli;
 pub mod derive;
+pub mod report;
 pub mod simulate;
 
 use std::fmt;

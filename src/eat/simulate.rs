@@ -201,25 +201,42 @@ pub fn resolve(
     spec: &SimulateSpec,
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<Resolved, SimulateError> {
+    resolve_with(spec, progress, false)
+}
+
+/// Like [`resolve`]; with `force` the cache is not read (the result is recomputed and the entry
+/// replaced), for `railquake simulate eat --force`.
+pub fn resolve_with(
+    spec: &SimulateSpec,
+    progress: &(dyn Fn(usize, usize) + Sync),
+    force: bool,
+) -> Result<Resolved, SimulateError> {
     let model = load_model(spec)?;
     let key = cache_key(spec, &model)?;
     let path = cache::path_of(&spec.cache_dir, &key);
-    let mut lookup = cache::load(&spec.cache_dir, &key, SIM_MODEL_VERSION);
-    if matches!(lookup, Lookup::Miss) {
-        // The entry of the embedded default is built into the binary, so the default config starts
-        // instantly from any working directory.
-        let built_in = cache::load_text(
-            EMBEDDED_DEFAULT_ENTRY,
-            &key,
-            SIM_MODEL_VERSION,
-            "<built-in>",
-        );
-        if let Lookup::Hit(r) = built_in {
-            lookup = Lookup::Hit(r);
+    let lookup = if force {
+        tracing::info!("recomputing EAT(V) without reading sim-cache (forced)");
+        None
+    } else {
+        let mut lookup = cache::load(&spec.cache_dir, &key, SIM_MODEL_VERSION);
+        if matches!(lookup, Lookup::Miss) {
+            // The entry of the embedded default is built into the binary, so the default config
+            // starts instantly from any working directory.
+            let built_in = cache::load_text(
+                EMBEDDED_DEFAULT_ENTRY,
+                &key,
+                SIM_MODEL_VERSION,
+                "<built-in>",
+            );
+            if let Lookup::Hit(r) = built_in {
+                lookup = Lookup::Hit(r);
+            }
         }
-    }
+        Some(lookup)
+    };
     let reason = match lookup {
-        Lookup::Hit(result) => {
+        None => Some("recomputation forced".to_owned()),
+        Some(Lookup::Hit(result)) => {
             let table = table_of(&result.table, &key)?;
             return Ok(Resolved {
                 table,
@@ -229,8 +246,8 @@ pub fn resolve(
                 path,
             });
         }
-        Lookup::Miss => None,
-        Lookup::Invalid(why) => {
+        Some(Lookup::Miss) => None,
+        Some(Lookup::Invalid(why)) => {
             tracing::warn!(reason = %why, "sim-cache entry not trusted; recomputing EAT(V)");
             Some(why)
         }
