@@ -118,16 +118,30 @@ fn miss_computes_hit_loads_force_recomputes_and_report_is_written() {
     assert_eq!(hit["limit_curves"], miss["limit_curves"]);
     assert_eq!(hit["runs"], miss["runs"]);
     for f in [
-        "fig3_qp", "fig4_body_acc", "fig5_lateral_force", "fig6_envelope", "fig7_eat",
+        "fig3_qp",
+        "fig4_body_acc",
+        "fig5_lateral_force",
+        "fig6_envelope",
+        "fig7_eat",
     ] {
         for ext in ["png", "svg"] {
             let p = report.join(format!("{f}.{ext}"));
-            assert!(std::fs::metadata(&p).unwrap().len() > 1000, "{}", p.display());
+            assert!(
+                std::fs::metadata(&p).unwrap().len() > 1000,
+                "{}",
+                p.display()
+            );
         }
     }
     let csv = std::fs::read_to_string(report.join("runs.csv")).unwrap();
-    assert!(csv.starts_with("speed_kmh,record_index,record,pga_gal,"), "{csv}");
-    assert_eq!(csv.lines().count() as u64, 1 + hit["runs"].as_u64().unwrap());
+    assert!(
+        csv.starts_with("speed_kmh,record_index,record,pga_gal,"),
+        "{csv}"
+    );
+    assert_eq!(
+        csv.lines().count() as u64,
+        1 + hit["runs"].as_u64().unwrap()
+    );
     let md = std::fs::read_to_string(report.join("summary.md")).unwrap();
     assert!(md.contains(&key) && md.contains("Eq. 4.1"), "{md}");
 
@@ -151,7 +165,10 @@ fn corrupt_entry_is_reported_and_recomputed_and_a_model_change_gives_a_new_key()
     let first = Config::from_file(&config).unwrap();
     let info = first.eat_simulate.clone().unwrap();
     assert_eq!(info.cache, "miss");
-    assert_eq!(first.eat.provenance().cache_key.as_deref(), Some(info.cache_key.as_str()));
+    assert_eq!(
+        first.eat.provenance().cache_key.as_deref(),
+        Some(info.cache_key.as_str())
+    );
     let text = std::fs::read_to_string(&info.cache_file).unwrap();
 
     // Truncated: not trusted, recomputed, rewritten.
@@ -163,19 +180,34 @@ fn corrupt_entry_is_reported_and_recomputed_and_a_model_change_gives_a_new_key()
         "{c}"
     );
     assert_eq!(again.eat, first.eat);
-    assert_eq!(Config::from_file(&config).unwrap().eat_simulate.unwrap().cache, "hit");
+    assert_eq!(
+        Config::from_file(&config)
+            .unwrap()
+            .eat_simulate
+            .unwrap()
+            .cache,
+        "hit"
+    );
 
     // Valid JSON with an edited table value: the checksum catches it.
     let edited = text.replacen("\"table\": [", "\"table\": [\n      [0.0, 9999.0],", 1);
     assert_ne!(edited, text);
     std::fs::write(&info.cache_file, edited).unwrap();
-    let c = Config::from_file(&config).unwrap().eat_simulate.unwrap().cache;
+    let c = Config::from_file(&config)
+        .unwrap()
+        .eat_simulate
+        .unwrap()
+        .cache;
     assert!(c.contains("checksum"), "{c}");
 
     // One model value changed: a new key, computed and stored beside the old entry.
     let bridge = dir.path().join("model/bridge.toml");
     let b = std::fs::read_to_string(&bridge).unwrap();
-    std::fs::write(&bridge, edit(&b, "damping_ratio = 0.02 ", "damping_ratio = 0.03 ")).unwrap();
+    std::fs::write(
+        &bridge,
+        edit(&b, "damping_ratio = 0.02 ", "damping_ratio = 0.03 "),
+    )
+    .unwrap();
     let changed = Config::from_file(&config).unwrap().eat_simulate.unwrap();
     assert_ne!(changed.cache_key, info.cache_key);
     assert_eq!(changed.cache, "miss");
@@ -199,9 +231,18 @@ fn every_input_of_the_key_changes_it() {
     for (from, to) in [
         ("bisection_steps = 1", "bisection_steps = 2"),
         ("pga_max_g = 0.24", "pga_max_g = 0.36"),
-        ("motions = [\"synthetic:hard\"]", "motions = [\"synthetic:soft\"]"),
-        ("source = \"simulate\"\n", "source = \"simulate\"\nreduction = 0.7\n"),
-        ("source = \"simulate\"\n", "source = \"simulate\"\nlimit_qp = 0.6\n"),
+        (
+            "motions = [\"synthetic:hard\"]",
+            "motions = [\"synthetic:soft\"]",
+        ),
+        (
+            "source = \"simulate\"\n",
+            "source = \"simulate\"\nreduction = 0.7\n",
+        ),
+        (
+            "source = \"simulate\"\n",
+            "source = \"simulate\"\nlimit_qp = 0.6\n",
+        ),
     ] {
         let p = dir.path().join("variant.toml");
         std::fs::write(&p, edit(&text, from, to)).unwrap();
@@ -211,7 +252,11 @@ fn every_input_of_the_key_changes_it() {
     let v = std::fs::read_to_string(&vehicle).unwrap();
     std::fs::write(
         &vehicle,
-        edit(&v, "car_body_mass_kg = 34500.0", "car_body_mass_kg = 34600.0"),
+        edit(
+            &v,
+            "car_body_mass_kg = 34500.0",
+            "car_body_mass_kg = 34600.0",
+        ),
     )
     .unwrap();
     assert_ne!(key(&config), base, "car_body_mass_kg changed");
@@ -225,5 +270,8 @@ fn a_config_that_does_not_simulate_is_a_usage_error() {
     let err = run_eat(&args(&p), &mut Vec::new()).unwrap_err();
     assert_eq!(err.exit_code(), 2, "{err}");
     let msg = err.to_string();
-    assert!(msg.contains("eat.source is \"paper\"") && msg.contains("simulate"), "{msg}");
+    assert!(
+        msg.contains("eat.source is \"paper\"") && msg.contains("simulate"),
+        "{msg}"
+    );
 }

@@ -43,7 +43,12 @@ fn paper_reproduction_trend_at_a_reduced_grid() {
             row.paper_gal
         );
     }
-    eprintln!("table {:?}, {} runs, {:.1} s", result.table, result.sweep.runs.len(), result.wall_s);
+    eprintln!(
+        "table {:?}, {} runs, {:.1} s",
+        result.table,
+        result.sweep.runs.len(),
+        result.wall_s
+    );
     for p in &result.curves.envelope {
         assert!(
             p.reached,

@@ -335,9 +335,10 @@ pub fn summary_md(input: &ReportInput<'_>, files: &[PathBuf]) -> String {
         &format!(
             "- Simplification: reduction {} of the envelope, knee {}; the table never lies above the reduced envelope at a computed speed.",
             r.simplify.reduction,
-            r.simplify
-                .knee_kmh
-                .map_or_else(|| "chosen automatically".to_owned(), |k| format!("{k} km/h"))
+            r.simplify.knee_kmh.map_or_else(
+                || "chosen automatically".to_owned(),
+                |k| format!("{k} km/h")
+            )
         ),
     );
     push(&mut m, "- Ground motions (horizontal applied laterally):");
@@ -566,8 +567,16 @@ fn figures(r: &EatResult) -> Vec<Figure> {
     }
     let mut env_series: Vec<Series> = [
         (&r.curves.qp, "Q/P", RGBColor(31, 119, 180)),
-        (&r.curves.lateral_force, "lateral force", RGBColor(44, 160, 44)),
-        (&r.curves.body_acc, "car-body acceleration", RGBColor(214, 39, 40)),
+        (
+            &r.curves.lateral_force,
+            "lateral force",
+            RGBColor(44, 160, 44),
+        ),
+        (
+            &r.curves.body_acc,
+            "car-body acceleration",
+            RGBColor(214, 39, 40),
+        ),
     ]
     .into_iter()
     .map(|(c, label, color)| Series {
@@ -623,10 +632,7 @@ fn figures(r: &EatResult) -> Vec<Figure> {
         x_max,
         series: vec![
             Series {
-                label: format!(
-                    "limit envelope x {} (reduced)",
-                    r.simplify.reduction
-                ),
+                label: format!("limit envelope x {} (reduced)", r.simplify.reduction),
                 points: reduced,
                 color: RGBColor(120, 120, 120),
                 width: 1,

@@ -157,13 +157,6 @@ impl Evaluator for SimEvaluator {
     }
 }
 
-fn load_model(spec: &SimulateSpec) -> Result<Model, SimError> {
-    match &spec.model_dir {
-        Some(d) => Model::load(d),
-        None => embedded_model(),
-    }
-}
-
 /// The cache key of a spec (reads the model and every ground-motion file).
 pub fn cache_key(spec: &SimulateSpec, model: &Model) -> Result<String, SimulateError> {
     fn json<T: Serialize>(v: &T) -> Result<Vec<u8>, SimulateError> {
@@ -252,46 +245,14 @@ pub fn resolve_with(
             Some(why)
         }
     };
-    let t0 = Instant::now();
-    let motions = spec
-        .motions
-        .iter()
-        .map(|m| {
-            let g = match m {
-                MotionSpec::Synthetic(site) => {
-                    crate::sim::cli::resolve_ground(&model, &format!("synthetic:{site}"), None)?
-                }
-                MotionSpec::File {
-                    horizontal,
-                    vertical,
-                } => crate::sim::cli::resolve_ground(
-                    &model,
-                    &horizontal.display().to_string(),
-                    vertical.as_deref(),
-                )?,
-            };
-            g.ok_or_else(|| SimError::Usage("a ground motion resolved to none".into()))
-        })
-        .collect::<Result<Vec<_>, SimError>>()?;
-    let eval = SimEvaluator {
-        sim: crate::sim::engine::Simulator::new(&model)?,
-        motions,
-    };
     tracing::info!(
         key = %&key[..16],
         runs_at_least = spec.sweep.speeds_kmh.len() * spec.motions.len(),
         "computing EAT(V) with the simulator (sim-cache miss)"
     );
-    let sweep = sweep::run(&eval, &spec.sweep, progress)?;
-    let curves = derive::limit_curves(&sweep);
-    let table = derive::simplify(&curves.envelope, &spec.simplify)?;
-    let result = EatResult {
-        sweep,
-        curves,
-        simplify: spec.simplify,
-        table,
-        wall_s: t0.elapsed().as_secs_f64(),
-    };
+    let t0 = Instant::now();
+    let eval = evaluator(spec, &model)?;
+    let result = compute(spec, &eval, progress, t0)?;
     let eat = table_of(&result.table, &key)?;
     let path = cache::store(&spec.cache_dir, &key, SIM_MODEL_VERSION, &result)?;
     tracing::info!(path = %path.display(), wall_s = result.wall_s, runs = result.sweep.runs.len(), "EAT(V) computed and cached");
@@ -302,6 +263,62 @@ pub fn resolve_with(
         cache: CacheStatus::Miss(reason),
         path,
     })
+}
+
+/// The simulator as the sweep's [`Evaluator`], with the spec's ground motions loaded.
+pub fn evaluator(spec: &SimulateSpec, model: &Model) -> Result<impl Evaluator, SimulateError> {
+    let motions = spec
+        .motions
+        .iter()
+        .map(|m| {
+            let g = match m {
+                MotionSpec::Synthetic(site) => {
+                    crate::sim::cli::resolve_ground(model, &format!("synthetic:{site}"), None)?
+                }
+                MotionSpec::File {
+                    horizontal,
+                    vertical,
+                } => crate::sim::cli::resolve_ground(
+                    model,
+                    &horizontal.display().to_string(),
+                    vertical.as_deref(),
+                )?,
+            };
+            g.ok_or_else(|| SimError::Usage("a ground motion resolved to none".into()))
+        })
+        .collect::<Result<Vec<_>, SimError>>()?;
+    Ok(SimEvaluator {
+        sim: crate::sim::engine::Simulator::new(model)?,
+        motions,
+    })
+}
+
+/// The sweep, its limit curves and the simplified table (no cache involved); `wall_s` is measured
+/// from `t0`. [`resolve`] calls it on a miss; the benchmark calls it with a timing evaluator.
+pub fn compute(
+    spec: &SimulateSpec,
+    eval: &dyn Evaluator,
+    progress: &(dyn Fn(usize, usize) + Sync),
+    t0: Instant,
+) -> Result<EatResult, SimulateError> {
+    let sweep = sweep::run(eval, &spec.sweep, progress)?;
+    let curves = derive::limit_curves(&sweep);
+    let table = derive::simplify(&curves.envelope, &spec.simplify)?;
+    Ok(EatResult {
+        sweep,
+        curves,
+        simplify: spec.simplify,
+        table,
+        wall_s: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// Loads the model of a spec (`model_dir`, or the embedded model).
+pub fn load_model(spec: &SimulateSpec) -> Result<Model, SimError> {
+    match &spec.model_dir {
+        Some(d) => Model::load(d),
+        None => embedded_model(),
+    }
 }
 
 fn table_of(points: &[(f64, f64)], key: &str) -> Result<EatTable, super::EatError> {
