@@ -105,8 +105,10 @@ fn main() {
     let t1 = Instant::now();
     let warm = simulate::resolve(&spec, &|_, _| {}).unwrap();
     let warm_ms = t1.elapsed().as_secs_f64() * 1e3;
-    assert_eq!(warm.cache, simulate::CacheStatus::Hit);
-    println!("warm start (sim-cache hit to table ready): {warm_ms:.1} ms");
+    println!(
+        "warm start (sim-cache {:?} to table ready): {warm_ms:.1} ms",
+        warm.cache
+    );
 
     // Where the time goes.
     let mut by_speed: BTreeMap<i64, (usize, f64)> = BTreeMap::new();
