@@ -525,7 +525,7 @@ fn figures(r: &EatResult) -> Vec<Figure> {
                     })
                     .collect(),
                 color: record_color(rec),
-                width: 1,
+                width: 2,
                 dashed: false,
                 markers: true,
             })
@@ -535,7 +535,7 @@ fn figures(r: &EatResult) -> Vec<Figure> {
         label: label.to_owned(),
         points: points(curve),
         color: BLACK,
-        width: 3,
+        width: 4,
         dashed: false,
         markers: true,
     };
@@ -549,8 +549,9 @@ fn figures(r: &EatResult) -> Vec<Figure> {
     .enumerate()
     {
         let c = CRITERIA[k];
-        let mut series = per_record(Some(k));
-        series.push(bold("min over ground motions", curve));
+        // The bold minimum first, so that the ground motion lines on it stay visible.
+        let mut series = vec![bold("min over ground motions", curve)];
+        series.extend(per_record(Some(k)));
         figs.push(Figure {
             stem,
             title: format!(
@@ -565,33 +566,34 @@ fn figures(r: &EatResult) -> Vec<Figure> {
             not_reached: unreached(curve),
         });
     }
-    let mut env_series: Vec<Series> = [
-        (&r.curves.qp, "Q/P", RGBColor(31, 119, 180)),
-        (
-            &r.curves.lateral_force,
-            "lateral force",
-            RGBColor(44, 160, 44),
-        ),
-        (
-            &r.curves.body_acc,
-            "car-body acceleration",
-            RGBColor(214, 39, 40),
-        ),
-    ]
-    .into_iter()
-    .map(|(c, label, color)| Series {
-        label: format!("{label} (min over ground motions)"),
-        points: points(c),
-        color,
-        width: 2,
-        dashed: true,
-        markers: false,
-    })
-    .collect();
-    env_series.push(bold(
+    let mut env_series = vec![bold(
         "envelope: min over criteria (bisection-refined)",
         &r.curves.envelope,
-    ));
+    )];
+    env_series.extend(
+        [
+            (&r.curves.qp, "Q/P", RGBColor(31, 119, 180)),
+            (
+                &r.curves.lateral_force,
+                "lateral force",
+                RGBColor(44, 160, 44),
+            ),
+            (
+                &r.curves.body_acc,
+                "car-body acceleration",
+                RGBColor(214, 39, 40),
+            ),
+        ]
+        .into_iter()
+        .map(|(c, label, color)| Series {
+            label: format!("{label} (min over ground motions)"),
+            points: points(c),
+            color,
+            width: 2,
+            dashed: true,
+            markers: false,
+        }),
+    );
     figs.push(Figure {
         stem: "fig6_envelope",
         title: "Fig. 6: limit PGA of the track at different speeds".to_owned(),
@@ -700,6 +702,8 @@ fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, fig: &Figure) -> Resul
         .axis_desc_style(("sans-serif", 19))
         .x_labels(11)
         .y_labels(10)
+        .x_label_formatter(&|v| format!("{v:.0}"))
+        .y_label_formatter(&|v| format!("{v:.0}"))
         .draw()
         .map_err(e)?;
     for s in &fig.series {
@@ -724,7 +728,7 @@ fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, fig: &Figure) -> Resul
                 .draw_series(
                     s.points
                         .iter()
-                        .map(|&p| Circle::new(p, 2 + s.width, style.filled())),
+                        .map(|&p| Circle::new(p, 1 + s.width, style.filled())),
                 )
                 .map_err(e)?;
         }
@@ -743,7 +747,7 @@ fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, fig: &Figure) -> Resul
     }
     chart
         .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
+        .position(SeriesLabelPosition::LowerLeft)
         .background_style(WHITE.mix(0.9))
         .border_style(BLACK)
         .label_font(("sans-serif", 15))
