@@ -55,7 +55,7 @@ fn setup() -> (tempfile::TempDir, PathBuf) {
     .unwrap();
     let config = edit(
         DEFAULT_CONFIG_TOML,
-        "source = \"paper\"\n",
+        "source = \"simulate\"\n",
         "source = \"simulate\"\nmodel_dir = \"model\"\ncache_dir = \"cache\"\n\
          motions = [\"synthetic:hard\"]\nspeed_step_kmh = 200.0\nspeed_max_kmh = 200.0\n\
          pga_step_g = 0.12\npga_max_g = 0.24\nbisection_steps = 1\n",
@@ -266,7 +266,15 @@ fn every_input_of_the_key_changes_it() {
 fn a_config_that_does_not_simulate_is_a_usage_error() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("paper.toml");
-    std::fs::write(&p, DEFAULT_CONFIG_TOML).unwrap();
+    std::fs::write(
+        &p,
+        edit(
+            DEFAULT_CONFIG_TOML,
+            "source = \"simulate\"\n",
+            "source = \"paper\"\n",
+        ),
+    )
+    .unwrap();
     let err = run_eat(&args(&p), &mut Vec::new()).unwrap_err();
     assert_eq!(err.exit_code(), 2, "{err}");
     let msg = err.to_string();

@@ -756,3 +756,103 @@ fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, fig: &Figure) -> Resul
     root.present().map_err(e)?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::eat::derive::{Simplify, limit_curves, simplify};
+    use crate::sim::sweep::{self, Evaluator, Indices, SweepSettings};
+
+    /// Car-body acceleration linear in PGA and speed, reaching 0.10 g at 120 − 0.2·V Gal
+    /// (record 1 at 90 % of that); Q/P and lateral force stay far below their limits.
+    struct Linear;
+
+    impl Evaluator for Linear {
+        fn evaluate(&self, v: f64, record: usize, pga: f64) -> Result<Indices, String> {
+            let limit_gal = (120.0 - 0.2 * v) * if record == 1 { 0.9 } else { 1.0 };
+            Ok(Indices {
+                qp: 0.1,
+                lateral_force_kn: 10.0,
+                body_lat_acc_g: 0.1 * pga / limit_gal,
+                unloading_ratio: 0.2,
+            })
+        }
+        fn records(&self) -> usize {
+            2
+        }
+        fn record_name(&self, r: usize) -> String {
+            format!("dir/motion-{r}.AT2")
+        }
+    }
+
+    fn result() -> EatResult {
+        let settings = SweepSettings {
+            speeds_kmh: vec![0.0, 200.0, 350.0],
+            ..SweepSettings::paper()
+        };
+        let sweep = sweep::run(&Linear, &settings, &|_, _| {}).unwrap();
+        let curves = limit_curves(&sweep);
+        let table = simplify(&curves.envelope, &Simplify::default()).unwrap();
+        EatResult {
+            sweep,
+            curves,
+            simplify: Simplify::default(),
+            table,
+            wall_s: 1.0,
+        }
+    }
+
+    #[test]
+    fn rows_name_the_governing_criterion_and_motion() {
+        let r = result();
+        let rows = rows(&r);
+        assert_eq!(rows.len(), 3);
+        for row in &rows {
+            // Linear indices: the bisected, interpolated limit is exact to rounding.
+            let want = (120.0 - 0.2 * row.speed_kmh) * 0.9;
+            assert!((row.envelope_gal - want).abs() < 1e-6, "{row:?}");
+            assert!(row.reached);
+            assert_eq!(row.governing_criterion, Some(Criterion::BodyAcc));
+            assert_eq!(row.governing_record.as_deref(), Some("motion-1"));
+            assert!(row.eat_gal <= row.reduced_gal + 1e-9);
+        }
+        assert_eq!(rows[1].paper_gal, 60.0);
+        let c = paper_comparison(&r);
+        assert_eq!(c[1].speed_kmh, 350.0);
+        assert!((c[1].paper_gal - 36.0).abs() < 1e-9);
+        assert!((c[1].envelope_gal - 50.0 * 0.9).abs() < 1e-6, "{c:?}");
+        assert!(non_monotone(&r).is_empty());
+    }
+
+    #[test]
+    fn report_writes_plots_csv_and_summary() {
+        let r = result();
+        let dir = tempfile::tempdir().unwrap();
+        let spec = SimulateSpec {
+            model_dir: None,
+            cache_dir: dir.path().to_owned(),
+            motions: vec![MotionSpec::Synthetic("hard".into())],
+            sweep: r.sweep.settings.clone(),
+            simplify: r.simplify,
+        };
+        let files = write(
+            dir.path(),
+            &ReportInput {
+                result: &r,
+                spec: &spec,
+                cache_key: "abc",
+                cache: "miss",
+            },
+        )
+        .unwrap();
+        assert_eq!(files.len(), 12, "{files:?}");
+        for f in &files {
+            assert!(std::fs::metadata(f).unwrap().len() > 100, "{}", f.display());
+        }
+        let csv = std::fs::read_to_string(dir.path().join("runs.csv")).unwrap();
+        assert_eq!(csv.lines().count(), 1 + r.sweep.runs.len());
+        assert!(csv.contains(",\"motion-1\",") && csv.contains(",bisection,"));
+        let md = std::fs::read_to_string(dir.path().join("summary.md")).unwrap();
+        assert!(md.contains("`abc`") && md.contains("| 350 |"), "{md}");
+    }
+}
