@@ -230,7 +230,10 @@ fn every_input_of_the_key_changes_it() {
     let text = std::fs::read_to_string(&config).unwrap();
     for (from, to) in [
         ("bisection_steps = 1", "bisection_steps = 2"),
-        ("pga_max_g = 0.24", "pga_max_g = 0.36"),
+        (
+            "pga_step_g = 0.12\npga_max_g = 0.24",
+            "pga_step_g = 0.12\npga_max_g = 0.36",
+        ),
         (
             "motions = [\"synthetic:hard\"]",
             "motions = [\"synthetic:soft\"]",
