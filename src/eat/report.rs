@@ -555,9 +555,14 @@ fn figures(r: &EatResult) -> Vec<Figure> {
         figs.push(Figure {
             stem,
             title: format!(
-                "Fig. {fig_no}: limit PGA by {} ({})",
+                "Fig. {fig_no}: limit PGA by {} ({}){}",
                 criterion_title(c),
-                limit_text(c, &s.limits)
+                limit_text(c, &s.limits),
+                if curve.iter().all(|p| !p.reached) {
+                    format!(": not reached up to {cap:.0} Gal")
+                } else {
+                    String::new()
+                }
             ),
             y_desc: y_desc.clone(),
             y_max: cap * 1.08,
@@ -586,7 +591,14 @@ fn figures(r: &EatResult) -> Vec<Figure> {
         ]
         .into_iter()
         .map(|(c, label, color)| Series {
-            label: format!("{label} (min over ground motions)"),
+            label: format!(
+                "{label} (min over ground motions){}",
+                if c.iter().any(|p| !p.reached) {
+                    "; at the grid top: not reached"
+                } else {
+                    ""
+                }
+            ),
             points: points(c),
             color,
             width: 2,
