@@ -223,15 +223,23 @@ fn reports(t0: f64, t1: f64, id: u32, v: f32) -> Vec<Step> {
         .collect()
 }
 
+/// Sensor 1: 2 Gal noise until 10 s, a 50 Gal, 2 Hz lateral sine from 10 to 13 s, noise again until
+/// `end_s` — the quake most scenarios use (above EAT(350) = 36 Gal, below EAT(150) = 60 Gal).
+fn quake_on_sensor_1(end_s: f64) -> Vec<Step> {
+    vec![
+        Step::Accel(0.0, 10.0, 1, Shape::Noise(2.0)),
+        Step::Accel(10.0, 13.0, 1, Shape::Sine(50.0, 2.0)),
+        Step::Accel(13.0, end_s, 1, Shape::Noise(2.0)),
+    ]
+}
+
 #[test]
 fn quake_at_350_kmh_raises_brake_and_warning_levels() {
     // EAT(350) = 36 Gal (Eq. 4.1); the warning level is 0.7 × 36 = 25.2 Gal. A 50 Gal, 2 Hz
     // lateral sine from 10 s crosses 25.2 Gal at ≈ 10.04 s and 36 Gal at ≈ 10.07 s.
     let cfg = one_sensor(&[]);
     let mut steps = reports(0.0, 20.0, 7, 350.0);
-    steps.push(Step::Accel(0.0, 10.0, 1, Shape::Noise(2.0)));
-    steps.push(Step::Accel(10.0, 13.0, 1, Shape::Sine(50.0, 2.0)));
-    steps.push(Step::Accel(13.0, 20.0, 1, Shape::Noise(2.0)));
+    steps.extend(quake_on_sensor_1(20.0));
     check(
         &cfg,
         &steps,
@@ -245,9 +253,7 @@ fn same_quake_at_150_kmh_raises_only_the_warning() {
     // EAT(150) = 60 Gal: a 50 Gal motion stays below it; 0.7 × 60 = 42 Gal is crossed.
     let cfg = one_sensor(&[]);
     let mut steps = reports(0.0, 20.0, 7, 150.0);
-    steps.push(Step::Accel(0.0, 10.0, 1, Shape::Noise(2.0)));
-    steps.push(Step::Accel(10.0, 13.0, 1, Shape::Sine(50.0, 2.0)));
-    steps.push(Step::Accel(13.0, 20.0, 1, Shape::Noise(2.0)));
+    steps.extend(quake_on_sensor_1(20.0));
     check(&cfg, &steps, 20.0, &[(10.0, 10.2, 7, 1, true)]);
 }
 
@@ -301,9 +307,7 @@ fn latch_holds_until_quiet_and_operator_reset() {
     // Quiet from ≈ 13 s; release_after_s = 30 → a reset at 20 s is refused, one at 45 s releases.
     let cfg = one_sensor(&[]);
     let mut steps = reports(0.0, 50.0, 7, 350.0);
-    steps.push(Step::Accel(0.0, 10.0, 1, Shape::Noise(2.0)));
-    steps.push(Step::Accel(10.0, 13.0, 1, Shape::Sine(50.0, 2.0)));
-    steps.push(Step::Accel(13.0, 50.0, 1, Shape::Noise(2.0)));
+    steps.extend(quake_on_sensor_1(50.0));
     steps.push(Step::Reset(20.0));
     steps.push(Step::Reset(45.0));
     check(
@@ -323,9 +327,7 @@ fn latch_holds_until_quiet_and_operator_reset() {
 fn automatic_reset_after_quiet() {
     let cfg = one_sensor(&[("auto_reset = false", "auto_reset = true")]);
     let mut steps = reports(0.0, 50.0, 7, 350.0);
-    steps.push(Step::Accel(0.0, 10.0, 1, Shape::Noise(2.0)));
-    steps.push(Step::Accel(10.0, 13.0, 1, Shape::Sine(50.0, 2.0)));
-    steps.push(Step::Accel(13.0, 50.0, 1, Shape::Noise(2.0)));
+    steps.extend(quake_on_sensor_1(50.0));
     // Last activity at the hysteresis level (0.8 × 36 = 28.8 Gal) is the last peak ≈ 12.9 s.
     check(
         &cfg,
