@@ -1,5 +1,5 @@
 //! End to end on real SocketCAN (vcan, inside the VM of tests/vm): `railquake run` on a vcan
-//! interface, `railquake replay` of El Centro 1940 (PEER NGA-West2 RSN6, 180°, ../shared/records)
+//! interface, `railquake replay` of El Centro 1940 (PEER NGA-West2 RSN6, 180°, data/records)
 //! scaled to 0.1 g, and can-utils' `candump` as the independent reader of the alarm and heartbeat
 //! frames. Run by `tests/vm/run-can-tests`; on a host without CAN these tests fail loudly.
 
@@ -18,7 +18,7 @@ use vmsupport::{Candump, Vcan, writer};
 
 const EL_CENTRO: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
-    "/../shared/records/elcentro_1940/RSN6_IMPVALL.I_I-ELC180-hor1.AT2"
+    "/data/records/elcentro_1940/RSN6_IMPVALL.I_I-ELC180-hor1.AT2"
 );
 
 /// A config on `iface`: CAN input and output, the given sensors and vote.

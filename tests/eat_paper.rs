@@ -1,5 +1,5 @@
 //! Reproduction of Guo et al. (15WCEE 2012), §4.2 and Eq. 4.1, with config/paper.toml (the paper's
-//! six ground motions from ../shared/records/, Chi-Chi stand-ins per its README) at a reduced grid:
+//! six ground motions from data/records, Chi-Chi stand-ins per its README) at a reduced grid:
 //! speeds 200, 300 and 350 km/h only (the paper's PGA grid, 0–0.24 g every 0.02 g, 4 bisection
 //! steps; its limits and the 0.8 reduction). Checks the trend the issue asks for: EAT(V)
 //! non-increasing in V, 40–90 Gal at 200 km/h and 25–50 Gal at 350 km/h (Eq. 4.1: 60 and 36 Gal),

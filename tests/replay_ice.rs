@@ -1,4 +1,4 @@
-//! `railquake replay` of a real record (El Centro 1940, PEER NGA-West2 RSN6, ../shared/records) into a
+//! `railquake replay` of a real record (El Centro 1940, PEER NGA-West2 RSN6, data/records) into a
 //! running daemon over iceoryx2.
 
 #![allow(clippy::unwrap_used)] // Test code: a panic is a failed test with its line.
@@ -13,7 +13,7 @@ use railquake::service::{Daemon, StartOptions};
 
 const EL_CENTRO: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
-    "/../shared/records/elcentro_1940/RSN6_IMPVALL.I_I-ELC180-hor1.AT2"
+    "/data/records/elcentro_1940/RSN6_IMPVALL.I_I-ELC180-hor1.AT2"
 );
 
 #[test]

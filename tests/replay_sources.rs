@@ -1,5 +1,5 @@
 //! `railquake replay` from each source format into a running daemon over iceoryx2: a two-column CSV
-//! record (Chi-Chi CHY101-E stand-in, ../shared/records), a `candump -l` log, and an MCAP episode
+//! record (Chi-Chi CHY101-E stand-in, data/records), a `candump -l` log, and an MCAP episode
 //! recorded by the demo. (PEER `.AT2` is in replay_ice.rs; CAN as the target is in can_vm_daemon.rs.)
 
 #![allow(clippy::unwrap_used)] // Test code: a panic is a failed test with its line.
@@ -18,7 +18,7 @@ use railquake::types::{AccelSample, TrainReport, train_flags};
 
 const CHY101_E: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
-    "/../shared/records/chichi_1999_substitutes/FEMAP695_farfield_RSN1244_CHICHI_CHY101-E.csv"
+    "/data/records/chichi_1999_substitutes/FEMAP695_farfield_RSN1244_CHICHI_CHY101-E.csv"
 );
 
 /// Starts a daemon with `edits`, runs `railquake replay` with `args` against its prefix and returns

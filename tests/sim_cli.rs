@@ -1,5 +1,5 @@
 //! The `railquake simulate` subcommands end to end on the default config and on
-//! `../shared/records` files: output keys, CSV headers and exit codes (issue 3, item 8).
+//! `data/records` files: output keys, CSV headers and exit codes (issue 3, item 8).
 
 // Helpers outside #[test] functions may unwrap too: a panic there is a failed test.
 #![allow(clippy::unwrap_used)]
@@ -76,9 +76,9 @@ fn run_json_with_el_centro() {
         "--pga-gal",
         "98.1",
         "--record",
-        "../shared/records/elcentro_1940/RSN6_IMPVALL.I_I-ELC180-hor1.AT2",
+        "data/records/elcentro_1940/RSN6_IMPVALL.I_I-ELC180-hor1.AT2",
         "--vertical",
-        "../shared/records/elcentro_1940/RSN6_IMPVALL.I_I-ELC-UP.AT2",
+        "data/records/elcentro_1940/RSN6_IMPVALL.I_I-ELC-UP.AT2",
         "--duration-s",
         "0.5",
         "--json",
@@ -131,7 +131,7 @@ fn bad_usage_exits_with_2() {
         "--pga-gal",
         "50",
         "--record",
-        "../shared/records/missing.AT2",
+        "data/records/missing.AT2",
     ]);
     assert_eq!(o.status.code(), Some(2));
     let o = railquake(&["simulate", "--model", "/nonexistent", "modes"]);

@@ -1,4 +1,4 @@
-//! Ground-motion readers on the real records of `../shared/records` (PGA values from its README,
+//! Ground-motion readers on the real records of `data/records` (PGA values from its README,
 //! computed there from the files with g = 980.665 cm/s²), and the synthetic generator.
 
 // Helpers outside #[test] functions may unwrap too: a panic there is a failed test.
@@ -10,7 +10,7 @@ use railquake::sim::ground::{load_record, synthetic};
 use railquake::sim::{G_IN_GAL, Model};
 
 fn rec(p: &str) -> railquake::sim::Record {
-    load_record(&Path::new("../shared/records").join(p)).unwrap()
+    load_record(&Path::new("data/records").join(p)).unwrap()
 }
 
 /// Each record's point count, step and PGA match the README (PGA quoted to 3 digits: 0.5 %).
@@ -90,7 +90,7 @@ fn baseline_correction_is_small_on_processed_records() {
 /// A missing file is an I/O error naming the path.
 #[test]
 fn missing_file_names_path() {
-    let e = load_record(Path::new("../shared/records/nope.AT2"))
+    let e = load_record(Path::new("data/records/nope.AT2"))
         .unwrap_err()
         .to_string();
     assert!(e.contains("nope.AT2"), "{e}");

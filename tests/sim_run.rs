@@ -357,7 +357,7 @@ fn default_time_step_is_converged() {
     let mut m = model();
     m.solver.train.vehicles = 1;
     let rec = |p: &str| {
-        railquake::sim::load_record(&Path::new("../shared/records/elcentro_1940").join(p)).unwrap()
+        railquake::sim::load_record(&Path::new("data/records/elcentro_1940").join(p)).unwrap()
     };
     let ground = GroundMotion {
         label: "elcentro".into(),

@@ -120,7 +120,7 @@ impl Record {
 /// Loads one record component, choosing the reader by content: PEER `.AT2` (a `NPTS=` / `DT=` line
 /// on line 4), K-NET/KiK-net ASCII (`Scale Factor` and `Memo.` header lines), or two columns `t a`
 /// (whitespace or comma separated, optional `#` comments and one header line; units from the header,
-/// g by default, as all files in `../shared/records`).
+/// g by default, as all files in `data/records`).
 pub fn load_record(path: &Path) -> Result<Record, SimError> {
     let p = path.display().to_string();
     let text = std::fs::read_to_string(path).map_err(|source| SimError::Input {
