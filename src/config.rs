@@ -181,11 +181,25 @@ pub mod raw {
         pub release_after_s: f64,
         pub auto_reset: bool,
         pub train_stale_after_s: f64,
+        /// Optional so that episodes recorded before the key existed still replay.
+        #[serde(default = "default_train_leave_confirm_s")]
+        pub train_leave_confirm_s: f64,
+        /// Optional so that episodes recorded before the key existed still replay.
+        #[serde(default = "default_train_drop_after_s")]
+        pub train_drop_after_s: f64,
         pub coincidence_window_s: f64,
         pub on_all_sensors_failed: String,
         pub max_trains: u32,
         #[serde(default)]
         pub level: Vec<Level>,
+    }
+
+    fn default_train_leave_confirm_s() -> f64 {
+        2.0
+    }
+
+    fn default_train_drop_after_s() -> f64 {
+        60.0
     }
 
     #[derive(Debug, Deserialize)]
@@ -215,6 +229,9 @@ pub mod raw {
     pub struct Health {
         pub stale_after_periods: i64,
         pub flatline_s: f64,
+        /// Optional so that episodes recorded before the key existed still replay.
+        #[serde(default = "default_flatline_offset_gal")]
+        pub flatline_offset_gal: f64,
         pub max_abs_gal: f64,
         pub faulty_after_rejects: i64,
         pub recover_after_good_samples: i64,
@@ -226,6 +243,10 @@ pub mod raw {
 
     fn default_startup_grace_s() -> f64 {
         10.0
+    }
+
+    fn default_flatline_offset_gal() -> f64 {
+        1.0
     }
 
     #[derive(Debug, Deserialize)]
@@ -335,6 +356,12 @@ pub struct AlarmConfig {
     pub auto_reset: bool,
     /// Train report age after which the line maximum speed applies, s.
     pub train_stale_after_s: f64,
+    /// A train has left the zone once no in-zone report has arrived for this long after its first
+    /// report with the left bit (or without the in-zone bit), s.
+    pub train_leave_confirm_s: f64,
+    /// A train with no report for this long is dropped from its slot (longer than
+    /// `train_stale_after_s`); its latched alarms stay latched until released, s.
+    pub train_drop_after_s: f64,
     /// Coincidence window for the vote, s.
     pub coincidence_window_s: f64,
     /// Behaviour when no sensor is healthy.
@@ -352,6 +379,9 @@ pub struct HealthConfig {
     pub stale_after_periods: u32,
     /// Flat-line duration, s.
     pub flatline_s: f64,
+    /// A flat run counts as a stuck sensor only this far (any axis) from the sensor's rest value,
+    /// Gal.
+    pub flatline_offset_gal: f64,
     /// Absurd magnitude on any axis, Gal.
     pub max_abs_gal: f64,
     /// Rejections before faulty.
@@ -1014,6 +1044,22 @@ impl Validator<'_> {
                 3600.0,
                 "s",
             )?,
+            train_leave_confirm_s: self.range(
+                &[Key("alarm"), Key("train_leave_confirm_s")],
+                a.train_leave_confirm_s,
+                0.0,
+                true,
+                600.0,
+                "s",
+            )?,
+            train_drop_after_s: self.range(
+                &[Key("alarm"), Key("train_drop_after_s")],
+                a.train_drop_after_s,
+                a.train_stale_after_s.max(a.train_leave_confirm_s),
+                true,
+                86_400.0,
+                "s (above train_stale_after_s and train_leave_confirm_s)",
+            )?,
             coincidence_window_s: self.range(
                 &[Key("alarm"), Key("coincidence_window_s")],
                 a.coincidence_window_s,
@@ -1064,6 +1110,26 @@ impl Validator<'_> {
                 rate_hz,
             });
         }
+        if let Some(lp_hz) = alarm.lowpass_hz {
+            // The Butterworth low-pass is only defined below Nyquist, and warps badly near it.
+            for (i, s) in sensors.iter().enumerate() {
+                let limit_hz = 0.45 * s.rate_hz;
+                if lp_hz >= limit_hz {
+                    return Err(self.err(
+                        &[Key("alarm"), Key("lowpass_hz")],
+                        format!(
+                            "is {lp_hz} Hz, at or above 0.45 x the rate of sensor[{}] (id {}, {:?}) \
+                             at {} Hz, i.e. {limit_hz} Hz; lower lowpass_hz or that sensor's rate_hz, \
+                             or omit lowpass_hz",
+                            i + 1,
+                            s.id,
+                            s.name,
+                            s.rate_hz
+                        ),
+                    ));
+                }
+            }
+        }
         let n = i64::try_from(sensors.len()).unwrap_or(i64::MAX);
         if raw.vote.k < 1 || raw.vote.k > n {
             return Err(self.err(
@@ -1091,6 +1157,14 @@ impl Validator<'_> {
                 true,
                 3600.0,
                 "s",
+            )?,
+            flatline_offset_gal: self.range(
+                &[Key("health"), Key("flatline_offset_gal")],
+                h.flatline_offset_gal,
+                0.0,
+                true,
+                10_000.0,
+                "Gal",
             )?,
             max_abs_gal: self.range(
                 &[Key("health"), Key("max_abs_gal")],

@@ -13,6 +13,29 @@
 //! Call order: [`Engine::handle_sample`] / [`Engine::handle_train`] for each input, and
 //! [`Engine::handle_tick`] at least every 100 ms (the daemon ticks every poll interval); drain
 //! [`Engine::poll_action`] after each call.
+//!
+//! **Time-driven changes happen at their own deadline.** A stale sensor or train, a confirmed
+//! leave, a dropped train, an automatic release, the end of the start-up grace and the end of an
+//! episode each have a deadline; every input and every tick first applies all deadlines up to its
+//! own time, each at its deadline and in order. So decisions — and their timestamps — do not depend
+//! on how often (or whether) the caller ticks: ticks only make changes visible sooner.
+//!
+//! **Trains.** Train id 0 is the section alarm on the wire: a report for it is rejected and
+//! counted. A report with the in-zone bit set and the left bit clear places the train in the zone
+//! (it enters, or refreshes). A report with the left bit set, or without the in-zone bit, changes
+//! nothing by itself: it starts the leave clock, and the train has *left* once no in-zone report
+//! has arrived for `alarm.train_leave_confirm_s` after it (an in-zone report cancels it, with a
+//! [`WarningKind::LeaveCancelled`]). A train silent for `alarm.train_stale_after_s` is taken at the
+//! line maximum speed; silent for `alarm.train_drop_after_s` it is dropped. A latched alarm is never
+//! cleared by a report, a leave or silence: a train that left or was dropped keeps its latched
+//! levels (published as raised, quiet still tracked) until they are released by the usual rule —
+//! quiet for `release_after_s` and a reset — and only then frees its slot; if it comes back it is
+//! still braked. (Moving the alarm to the section instead would stop every other train already in
+//! the zone through the section alarm, a stop made by bookkeeping rather than by a measurement.)
+//! A train that left or was dropped no longer counts as in the zone, so it no longer keeps the
+//! section alarm from being evaluated. When every slot is taken, a new train takes the slot of the
+//! longest-silent stale train without a latched alarm, and the section alarm covers the evicted
+//! train until its drop time; with no such slot the section alarm covers the new train.
 
 mod filter;
 mod sensor;
@@ -44,7 +67,8 @@ pub enum AlarmCause {
     AllSensorsFailed,
     /// Released after the quiet time and a reset (operator or automatic).
     Released,
-    /// The train left the zone; its alarm no longer applies.
+    /// Not emitted any more (a train that leaves keeps its latched alarm until it is released);
+    /// kept so that the wire code 4 and old recordings stay meaningful.
     TrainLeft,
 }
 
@@ -103,6 +127,16 @@ pub enum WarningKind {
     LinkDown,
     /// An input link is back (value: the input index).
     LinkUp,
+    /// A train report with train id 0, which is the section alarm's id: rejected (value: flags).
+    TrainIdZero,
+    /// A train reported in the zone again after a report with the left bit or without the in-zone
+    /// bit, before the leave was confirmed (value: seconds since that report).
+    LeaveCancelled,
+    /// A train silent for `train_drop_after_s` was dropped (value: seconds since its last report).
+    TrainDropped,
+    /// The slot table was full: a stale train without a latched alarm gave its slot to a new train
+    /// and is covered by the section alarm until its drop time (value: the evicted train's id).
+    TrainEvicted,
 }
 
 /// A fault reported by an input adapter (not by a sensor's data).
@@ -136,7 +170,8 @@ pub enum ThresholdReason {
     Report,
     /// No report for `train_stale_after_s`: the line maximum applies.
     Stale,
-    /// The train left the zone.
+    /// The train is no longer in the zone: it left (confirmed), was dropped after
+    /// `train_drop_after_s`, or was evicted. Latched alarms stay latched.
     Left,
 }
 
@@ -274,7 +309,12 @@ struct LevelState {
 /// An alarm target: the section or one train.
 #[derive(Debug, Clone)]
 struct Slot {
+    /// The slot is in use (a train in the zone, or a departed train with a latched alarm).
     active: bool,
+    /// The train left or was dropped; the slot is kept only for its latched levels.
+    departed: bool,
+    /// First report with the left bit or without the in-zone bit since the last in-zone report.
+    leaving_since_ns: Option<TimeNs>,
     train_id: u32,
     speed_reported_kmh: f64,
     speed_used_kmh: f64,
@@ -288,6 +328,8 @@ impl Slot {
     fn new(n_levels: usize) -> Slot {
         Slot {
             active: false,
+            departed: false,
+            leaving_since_ns: None,
             train_id: 0,
             speed_reported_kmh: f64::NAN,
             speed_used_kmh: 0.0,
@@ -312,6 +354,8 @@ pub struct Counters {
     pub missing: u64,
     /// Train reports handled.
     pub train_reports: u64,
+    /// Train reports rejected (train id 0).
+    pub rejected_train_reports: u64,
     /// Input faults (bad frames, bus errors, overflows, link losses).
     pub input_faults: u64,
     /// Alarms raised.
@@ -328,6 +372,8 @@ struct Settings {
     release_ns: u64,
     auto_reset: bool,
     train_stale_ns: u64,
+    train_leave_ns: u64,
+    train_drop_ns: u64,
     on_all_failed: AllFailedPolicy,
     levels: Vec<LevelThreshold>,
     trigger_gal: f64,
@@ -355,8 +401,11 @@ pub struct Engine {
     mode: Mode,
     vote_k_eff: u32,
     healthy: u32,
+    /// Until then the section alarm is evaluated although trains are in the zone: a train without a
+    /// slot (overflow, or evicted) may be there.
     train_overflow_until_ns: TimeNs,
-    /// No time-driven change (stale, release, episode end) can happen before this.
+    /// No time-driven change (stale, leave, drop, release, grace, episode end) can happen before
+    /// this (a lower bound: inputs that may create an earlier deadline lower it).
     next_due_ns: TimeNs,
     /// Bit set of inputs whose link is down (input index < 64).
     links_down: u64,
@@ -402,6 +451,8 @@ impl Engine {
             release_ns: s_to_ns(cfg.alarm.release_after_s),
             auto_reset: cfg.alarm.auto_reset,
             train_stale_ns: s_to_ns(cfg.alarm.train_stale_after_s),
+            train_leave_ns: s_to_ns(cfg.alarm.train_leave_confirm_s),
+            train_drop_ns: s_to_ns(cfg.alarm.train_drop_after_s),
             on_all_failed: cfg.alarm.on_all_sensors_failed,
             levels,
             trigger_gal: cfg.record.trigger_gal,
@@ -521,10 +572,7 @@ impl Engine {
     /// train or sensor, a release) are applied first, so decisions do not depend on how often the
     /// caller ticks.
     pub fn handle_sample(&mut self, rx_ns: TimeNs, sample: &AccelSample) -> SampleOutcome {
-        let now = self.advance(rx_ns);
-        if now >= self.next_due_ns {
-            self.handle_tick(now);
-        }
+        let now = self.catch_up(rx_ns);
         let idx = match self.sensor_index.get(sample.sensor_id as usize) {
             Some(&i) if i > 0 => usize::from(i - 1),
             _ => {
@@ -593,19 +641,33 @@ impl Engine {
         out
     }
 
-    /// Feeds one train report received at `rx_ns`.
+    /// Feeds one train report received at `rx_ns` (see the module documentation for the rules).
     pub fn handle_train(&mut self, rx_ns: TimeNs, report: &TrainReport) {
-        let now = self.advance(rx_ns);
-        if now >= self.next_due_ns {
-            self.handle_tick(now);
-        }
+        let now = self.catch_up(rx_ns);
         self.counters.train_reports += 1;
-        let leaving =
-            report.flags & train_flags::LEFT_ZONE != 0 || report.flags & train_flags::IN_ZONE == 0;
+        if report.train_id == SECTION_TRAIN_ID {
+            // 0 is the section alarm on the wire: its raises and clears would look like the
+            // section's.
+            self.counters.rejected_train_reports += 1;
+            self.push(Action::Warning {
+                t_ns: now,
+                kind: WarningKind::TrainIdZero,
+                train_id: 0,
+                value: f64::from(report.flags),
+            });
+            return;
+        }
+        let in_zone =
+            report.flags & train_flags::IN_ZONE != 0 && report.flags & train_flags::LEFT_ZONE == 0;
         let existing = self.slot_of_train(report.train_id);
-        if leaving {
-            if let Some(i) = existing {
-                self.remove_train(i, now, report.speed_kmh);
+        if !in_zone {
+            // Never removes the train by itself: it starts the leave clock.
+            if let Some(i) = existing
+                && !self.slots[i].departed
+                && self.slots[i].leaving_since_ns.is_none()
+            {
+                self.slots[i].leaving_since_ns = Some(now);
+                self.due_at(now.saturating_add(self.s.train_leave_ns));
             }
             return;
         }
@@ -625,12 +687,14 @@ impl Engine {
             reported
         };
         let (i, entered) = match existing {
-            Some(i) => (i, false),
-            None => match self.slots.iter().skip(1).position(|s| !s.active) {
-                Some(free) => (free + 1, true),
+            Some(i) => (i, self.slots[i].departed),
+            None => match self.free_slot(now, report.train_id) {
+                Some(free) => (free, true),
                 None => {
                     // No room: protect the train through the section alarm until reports stop.
-                    self.train_overflow_until_ns = now.saturating_add(self.s.train_stale_ns);
+                    self.train_overflow_until_ns = self
+                        .train_overflow_until_ns
+                        .max(now.saturating_add(self.s.train_stale_ns));
                     self.push(Action::Warning {
                         t_ns: now,
                         kind: WarningKind::TooManyTrains,
@@ -641,27 +705,38 @@ impl Engine {
                 }
             },
         };
+        if let Some(since) = self.slots[i].leaving_since_ns.take() {
+            self.push(Action::Warning {
+                t_ns: now,
+                kind: WarningKind::LeaveCancelled,
+                train_id: report.train_id,
+                value: now.saturating_sub(since) as f64 / 1e9,
+            });
+        }
         let before = self.slots[i].levels[0].threshold_gal;
+        let was_stale = self.slots[i].stale;
         {
             let slot = &mut self.slots[i];
-            if entered {
-                let n = slot.levels.len();
+            if entered && !slot.active {
                 *slot = Slot {
                     active: true,
                     train_id: report.train_id,
-                    warned_above_table: false,
                     levels: std::mem::take(&mut slot.levels),
                     ..Slot::new(0)
                 };
                 slot.levels
                     .iter_mut()
                     .for_each(|l| *l = LevelState::default());
-                debug_assert_eq!(slot.levels.len(), n);
             }
+            // A departed train that comes back keeps its latched levels.
+            slot.departed = false;
             slot.speed_reported_kmh = reported;
             slot.speed_used_kmh = speed_used;
             slot.stale = false;
             slot.last_rx_ns = now;
+        }
+        if entered || was_stale {
+            self.due_at(now.saturating_add(self.s.train_stale_ns).saturating_add(1));
         }
         self.refresh_thresholds(i);
         let after = self.slots[i].levels[0].threshold_gal;
@@ -675,13 +750,92 @@ impl Engine {
         }
         if entered {
             self.inherit_section(i, now);
+            if self.mode == Mode::Failed {
+                self.fail_safe(now);
+            }
         }
         self.evaluate_slot(i, now, now, 0, None);
     }
 
-    /// Advances time: stale sensors and trains, releases, episode end. Call at least every 100 ms.
+    /// A free train slot for a new train: an unused one, or else the slot of the longest-silent
+    /// stale train without a latched alarm, which is evicted (the section alarm covers it until its
+    /// drop time).
+    fn free_slot(&mut self, now: TimeNs, new_train_id: u32) -> Option<usize> {
+        if let Some(free) = self.slots.iter().skip(1).position(|s| !s.active) {
+            return Some(free + 1);
+        }
+        let victim = self
+            .slots
+            .iter()
+            .enumerate()
+            .skip(1)
+            .filter(|(_, s)| {
+                s.active && !s.departed && s.stale && s.levels.iter().all(|l| !l.latched)
+            })
+            .min_by_key(|(_, s)| s.last_rx_ns)
+            .map(|(i, _)| i)?;
+        let (evicted, last_rx) = (self.slots[victim].train_id, self.slots[victim].last_rx_ns);
+        self.train_overflow_until_ns = self
+            .train_overflow_until_ns
+            .max(last_rx.saturating_add(self.s.train_drop_ns));
+        self.push(Action::Warning {
+            t_ns: now,
+            kind: WarningKind::TrainEvicted,
+            train_id: new_train_id,
+            value: f64::from(evicted),
+        });
+        self.depart(victim, now);
+        Some(victim)
+    }
+
+    /// The train of slot `i` is no longer in the zone. Its latched levels stay latched (the slot is
+    /// kept until they are released); without one the slot is freed.
+    fn depart(&mut self, i: usize, now: TimeNs) {
+        let slot = &mut self.slots[i];
+        slot.leaving_since_ns = None;
+        let train_id = slot.train_id;
+        if slot.levels.iter().any(|l| l.latched) {
+            slot.departed = true;
+        } else {
+            slot.active = false;
+        }
+        self.push(Action::Threshold {
+            t_ns: now,
+            train_id,
+            speed_reported_kmh: f32::NAN,
+            speed_used_kmh: f32::NAN,
+            threshold_gal: f32::NAN,
+            reason: ThresholdReason::Left,
+        });
+    }
+
+    /// Advances time to `now_ns`, applying every time-driven change due by then at its own
+    /// deadline (stale sensors and trains, confirmed leaves, dropped trains, releases, the end of
+    /// the start-up grace, episode end). Call at least every 100 ms, so that changes are seen soon;
+    /// how often does not change any decision.
     pub fn handle_tick(&mut self, now_ns: TimeNs) {
-        let now = self.advance(now_ns);
+        self.catch_up(now_ns);
+    }
+
+    /// Applies every deadline up to `t`, each at its own time and in order, then advances the clock
+    /// to `t`. Returns the engine's time.
+    fn catch_up(&mut self, t: TimeNs) -> TimeNs {
+        while self.next_due_ns <= t {
+            let at = self.next_due_ns.max(self.now_ns);
+            self.now_ns = at;
+            self.apply_due(at);
+            self.next_due_ns = self.next_deadline_after(at);
+        }
+        self.advance(t)
+    }
+
+    /// Lowers the next deadline to `d` (an input created an earlier one).
+    fn due_at(&mut self, d: TimeNs) {
+        self.next_due_ns = self.next_due_ns.min(d);
+    }
+
+    /// The time-driven changes due at `now` (every one whose deadline is at or before it).
+    fn apply_due(&mut self, now: TimeNs) {
         let mut changed = false;
         for i in 0..self.sensors.len() {
             if let Some(change) = self.sensors[i].check_stale(now) {
@@ -699,10 +853,28 @@ impl Engine {
         }
         for i in 1..self.slots.len() {
             let slot = &self.slots[i];
-            if slot.active
-                && !slot.stale
-                && now.saturating_sub(slot.last_rx_ns) > self.s.train_stale_ns
+            if !slot.active || slot.departed {
+                continue;
+            }
+            let silent_ns = now.saturating_sub(slot.last_rx_ns);
+            if silent_ns > self.s.train_drop_ns {
+                self.push(Action::Warning {
+                    t_ns: now,
+                    kind: WarningKind::TrainDropped,
+                    train_id: self.slots[i].train_id,
+                    value: silent_ns as f64 / 1e9,
+                });
+                self.depart(i, now);
+                continue;
+            }
+            if slot
+                .leaving_since_ns
+                .is_some_and(|since| now.saturating_sub(since) >= self.s.train_leave_ns)
             {
+                self.depart(i, now);
+                continue;
+            }
+            if !slot.stale && silent_ns > self.s.train_stale_ns {
                 let line_max = self.s.line_max_speed_kmh;
                 let slot = &mut self.slots[i];
                 slot.stale = true;
@@ -731,47 +903,72 @@ impl Engine {
                 }
             }
         }
-        self.next_due_ns = self.next_deadline(now);
     }
 
-    /// The earliest time at which a tick can change anything, computed after a full tick. Inputs only
-    /// move deadlines later, so this stays a safe lower bound until the next full tick.
-    fn next_deadline(&self, now: TimeNs) -> TimeNs {
+    /// The earliest deadline after `now` (`TimeNs::MAX` if none). Every deadline at or before
+    /// `now` has just been applied, or its condition did not hold and only a later input can make
+    /// it hold again (such inputs lower `next_due_ns` themselves).
+    fn next_deadline_after(&self, now: TimeNs) -> TimeNs {
         let mut due = TimeNs::MAX;
-        for s in &self.sensors {
-            if let Some(d) = s.stale_deadline() {
+        let mut consider = |d: TimeNs| {
+            if d > now {
                 due = due.min(d);
             }
+        };
+        for s in &self.sensors {
+            if let Some(d) = s.stale_deadline() {
+                consider(d);
+            }
         }
-        for slot in self.slots.iter().skip(1).filter(|s| s.active && !s.stale) {
-            due = due.min(
+        for slot in self
+            .slots
+            .iter()
+            .skip(1)
+            .filter(|s| s.active && !s.departed)
+        {
+            if !slot.stale {
+                consider(
+                    slot.last_rx_ns
+                        .saturating_add(self.s.train_stale_ns)
+                        .saturating_add(1),
+                );
+            }
+            consider(
                 slot.last_rx_ns
-                    .saturating_add(self.s.train_stale_ns)
+                    .saturating_add(self.s.train_drop_ns)
                     .saturating_add(1),
             );
+            if let Some(since) = slot.leaving_since_ns {
+                consider(since.saturating_add(self.s.train_leave_ns));
+            }
         }
-        if self.mode == Mode::Failed && now < self.grace_until_ns {
-            due = due.min(self.grace_until_ns);
+        if self.mode == Mode::Failed {
+            consider(self.grace_until_ns);
         }
-        // Quiet periods are only extended by inputs, so these are lower bounds too.
         if self.episode.is_some() {
-            due = due.min(self.episode_last_trigger_ns.saturating_add(self.s.post_ns));
+            consider(self.episode_last_trigger_ns.saturating_add(self.s.post_ns));
         }
+        let active_for_ns = self.s.release_ns.max(self.s.post_ns);
         for l in self
             .slots
             .iter()
             .flat_map(|s| s.levels.iter())
             .filter(|l| l.latched)
         {
-            due = due.min(l.last_active_ns.saturating_add(self.s.release_ns));
+            if self.s.auto_reset {
+                consider(l.last_active_ns.saturating_add(self.s.release_ns));
+            }
+            if self.episode.is_some() {
+                consider(l.last_active_ns.saturating_add(active_for_ns));
+            }
         }
-        due.max(now)
+        due
     }
 
     /// A fault of input `input` (its index in the config's `[[input]]` list). Link losses make the
     /// mode degraded until the link is back; sensors behind a lost link also go stale on their own.
     pub fn handle_input_fault(&mut self, now_ns: TimeNs, input: u32, fault: InputFault) {
-        let now = self.advance(now_ns);
+        let now = self.catch_up(now_ns);
         self.counters.input_faults += 1;
         let bit = 1u64 << input.min(63);
         let (kind, value) = match fault {
@@ -802,7 +999,7 @@ impl Engine {
     /// An operator reset: releases every latched alarm whose quiet time has elapsed; the others
     /// stay latched and each gets a [`Action::ResetRefused`].
     pub fn handle_reset(&mut self, now_ns: TimeNs) {
-        let now = self.advance(now_ns);
+        let now = self.catch_up(now_ns);
         self.release_quiet(now, true);
     }
 
@@ -826,8 +1023,14 @@ impl Engine {
             },
             vote_n: self.healthy,
             active_alarms: u32::try_from(active_alarms).unwrap_or(u32::MAX),
-            trains_in_zone: u32::try_from(self.slots.iter().skip(1).filter(|s| s.active).count())
-                .unwrap_or(u32::MAX),
+            trains_in_zone: u32::try_from(
+                self.slots
+                    .iter()
+                    .skip(1)
+                    .filter(|s| s.active && !s.departed)
+                    .count(),
+            )
+            .unwrap_or(u32::MAX),
             config_hash: self.s.config_hash,
             eat_hash: self.eat.content_hash(),
             rejected_samples: self.counters.rejected,
@@ -849,25 +1052,6 @@ impl Engine {
             .skip(1)
             .find(|(_, s)| s.active && s.train_id == train_id)
             .map(|(i, _)| i)
-    }
-
-    fn remove_train(&mut self, i: usize, now: TimeNs, speed_kmh: f32) {
-        for level in 0..self.slots[i].levels.len() {
-            if self.slots[i].levels[level].latched {
-                self.clear_level(i, level, now, AlarmCause::TrainLeft);
-            }
-        }
-        let slot = &mut self.slots[i];
-        slot.active = false;
-        let train_id = slot.train_id;
-        self.push(Action::Threshold {
-            t_ns: now,
-            train_id,
-            speed_reported_kmh: speed_kmh,
-            speed_used_kmh: f32::NAN,
-            threshold_gal: f32::NAN,
-            reason: ThresholdReason::Left,
-        });
     }
 
     fn push_threshold(&mut self, i: usize, now: TimeNs, reason: ThresholdReason) {
@@ -923,8 +1107,11 @@ impl Engine {
         min
     }
 
+    /// The section alarm may raise: no train is in the zone (departed trains do not count), or a
+    /// train without a slot may be there.
     fn section_evaluable(&self, now: TimeNs) -> bool {
-        self.slots.iter().skip(1).all(|s| !s.active) || now < self.train_overflow_until_ns
+        self.slots.iter().skip(1).all(|s| !s.active || s.departed)
+            || now < self.train_overflow_until_ns
     }
 
     /// Healthy sensors whose windowed peak reaches `threshold_gal`.
@@ -952,7 +1139,12 @@ impl Engine {
             return;
         }
         let k = self.vote_k_eff;
-        let raise_allowed = i != 0 || self.section_evaluable(now);
+        // A departed train only tracks the quiet of its latched levels.
+        let raise_allowed = if i == 0 {
+            self.section_evaluable(now)
+        } else {
+            !self.slots[i].departed
+        };
         for level in 0..self.slots[i].levels.len() {
             let state = self.slots[i].levels[level];
             let t = state.threshold_gal;
@@ -1024,6 +1216,8 @@ impl Engine {
         state.last_active_ns = now;
         state.episode_id = episode_id;
         self.counters.alarms_raised += 1;
+        // New release and episode deadlines.
+        self.next_due_ns = self.next_due_ns.min(now);
         let alarm = BrakeAlarm {
             t_ns: 0,
             sample_t_ns,
@@ -1056,6 +1250,9 @@ impl Engine {
             speed_kmh: slot.speed_used_kmh as f32,
         };
         self.push(Action::Alarm { alarm, cause });
+        if slot_departed_and_free(&mut self.slots[i]) {
+            return;
+        }
         // The threshold may have been held low while latched; recompute it from the speed.
         self.refresh_thresholds(i);
     }
@@ -1122,6 +1319,7 @@ impl Engine {
         let id = self.next_episode_id;
         self.next_episode_id += 1;
         self.episode = Some(id);
+        self.due_at(now.saturating_add(self.s.post_ns));
         self.episode_last_trigger_ns = now;
         self.push(Action::EpisodeOpened {
             episode_id: id,
@@ -1144,7 +1342,8 @@ impl Engine {
             return;
         }
         for i in 0..self.slots.len() {
-            if self.slots[i].active && !self.slots[i].levels[0].latched {
+            let slot = &self.slots[i];
+            if slot.active && !slot.departed && !slot.levels[0].latched {
                 self.raise(i, 0, now, now, 0, 0.0, AlarmCause::AllSensorsFailed);
             }
         }
@@ -1172,6 +1371,8 @@ impl Engine {
             return;
         }
         let was_blind = self.mode == Mode::Failed;
+        // New deadlines: a recovered sensor's stale time, the grace end, quiet restarting.
+        self.next_due_ns = self.next_due_ns.min(now);
         self.healthy = h;
         self.vote_k_eff = k_eff;
         self.mode = mode;
@@ -1205,6 +1406,19 @@ impl Engine {
             }
         }
     }
+}
+
+/// After a level of a departed train was cleared: frees the slot once nothing is latched. Returns
+/// whether the slot is departed (its thresholds are no longer maintained).
+fn slot_departed_and_free(slot: &mut Slot) -> bool {
+    if !slot.departed {
+        return false;
+    }
+    if slot.levels.iter().all(|l| !l.latched) {
+        slot.departed = false;
+        slot.active = false;
+    }
+    true
 }
 
 #[cfg(test)]

@@ -1,5 +1,14 @@
 //! One sensor's state in the engine: input checks (finite, absurd, sequence, timestamps, status bits),
 //! filters and metric, the windowed peak used by the vote, and health (stale, flat-line, faulty).
+//!
+//! **Flat-line.** Identical raw samples alone do not mean a dead sensor: at a quiet site the noise
+//! (a few mGal) is far below the resolution of the data path (CAN carries 0.1 Gal), so a good sensor
+//! sends the same values for minutes. A flat run is a fault (`FlatLine`) only when it lasts
+//! `health.flatline_s` *and* the stuck value lies at least `health.flatline_offset_gal` (any axis)
+//! from the sensor's rest value, a running mean with a 30 s time constant taken when the run began
+//! (a sensor frozen in the middle of motion). A sensor that stops at its rest value is caught by its
+//! other signs: repeated frames (the same sequence number) are dropped and never refresh the stale
+//! timer nor count as a restart, so the sensor goes stale; and its self-test bit.
 
 use serde::Serialize;
 
@@ -16,16 +25,20 @@ pub enum FaultKind {
     Stale,
     /// Too many rejected samples (NaN, infinite, absurd).
     Rejects,
-    /// Identical raw samples for `health.flatline_s`.
+    /// Identical raw samples for `health.flatline_s`, away from the sensor's rest value.
     FlatLine,
     /// The sensor reports a failed self-test.
     SelfTest,
 }
 
-/// Health events produced by one sample (at most a few), without allocating.
+/// Room for the health events of one sample: each kind is pushed at most once per sample, and
+/// there are fewer kinds than this (a test checks the most one sample can produce).
+const MAX_EVENTS: usize = 16;
+
+/// Health events produced by one sample, without allocating.
 #[derive(Debug, Default)]
 pub(super) struct Events {
-    items: [(Option<HealthKind>, f64); 4],
+    items: [(Option<HealthKind>, f64); MAX_EVENTS],
     len: usize,
     /// `Some(None)`: became healthy; `Some(Some(k))`: became faulty.
     pub health_change: Option<Option<FaultKind>>,
@@ -33,6 +46,8 @@ pub(super) struct Events {
 
 impl Events {
     fn push(&mut self, kind: HealthKind, value: f64) {
+        // Each kind at most once per sample, so this never runs out of room.
+        debug_assert!(self.len < MAX_EVENTS);
         if let Some(slot) = self.items.get_mut(self.len) {
             *slot = (Some(kind), value);
             self.len += 1;
@@ -45,6 +60,10 @@ impl Events {
             .filter_map(|(k, v)| k.map(|k| (k, *v)))
     }
 }
+
+/// Time constant of the rest value (running mean of the raw samples) the flat-line test compares
+/// a stuck value with, s.
+const REST_TAU_S: f64 = 30.0;
 
 /// Buckets of the sliding window: the vote looks back between W and W·(1 + 1/(N−1)).
 const BUCKETS: usize = 9;
@@ -108,6 +127,7 @@ pub(super) struct SensorState {
     window: WindowPeak,
     stale_ns: u64,
     flatline_ns: u64,
+    flatline_offset_gal: f64,
     max_abs_gal: f64,
     max_jump_ns: u64,
     faulty_after_rejects: u32,
@@ -117,6 +137,12 @@ pub(super) struct SensorState {
     last_rx_ns: TimeNs,
     last_raw: [f32; 3],
     flat_since_ns: Option<TimeNs>,
+    /// Running mean of the raw samples (`None` before the first), Gal.
+    rest_gal: Option<[f64; 3]>,
+    /// Weight of a new sample in `rest_gal`.
+    rest_alpha: f64,
+    /// The rest value when the current flat run began.
+    flat_ref_gal: [f64; 3],
     fault: Option<FaultKind>,
     rejects: u32,
     /// Consecutive samples dropped as old or duplicate; enough of them mean the sensor restarted.
@@ -138,10 +164,8 @@ impl SensorState {
     ) -> SensorState {
         let dt_s = 1.0 / sc.rate_hz;
         let hp = HighPass::new(alarm.highpass_hz, dt_s);
-        let lowpass = alarm
-            .lowpass_hz
-            .filter(|&hz| hz < 0.45 * sc.rate_hz)
-            .map(|hz| [LowPass::new(hz, sc.rate_hz); 3]);
+        // The config rejects a corner at or above 0.45 x the rate (naming the sensor).
+        let lowpass = alarm.lowpass_hz.map(|hz| [LowPass::new(hz, sc.rate_hz); 3]);
         SensorState {
             id: sc.id,
             metric: alarm.metric,
@@ -150,6 +174,7 @@ impl SensorState {
             window: WindowPeak::new((alarm.coincidence_window_s * 1e9) as u64),
             stale_ns: (f64::from(health.stale_after_periods) * dt_s * 1e9) as u64,
             flatline_ns: (health.flatline_s * 1e9) as u64,
+            flatline_offset_gal: health.flatline_offset_gal,
             max_abs_gal: health.max_abs_gal,
             max_jump_ns: (health.max_time_jump_s * 1e9) as u64,
             faulty_after_rejects: health.faulty_after_rejects,
@@ -159,6 +184,9 @@ impl SensorState {
             last_rx_ns: start_ns,
             last_raw: [f32::NAN; 3],
             flat_since_ns: None,
+            rest_gal: None,
+            rest_alpha: (dt_s / REST_TAU_S).min(1.0),
+            flat_ref_gal: [0.0; 3],
             fault: None,
             rejects: 0,
             stale_seq_run: 0,
@@ -267,8 +295,10 @@ impl SensorState {
         if let Some(last) = self.last_seq {
             let d = s.seq.wrapping_sub(last);
             if d == 0 {
+                // A repeated frame is not a sign of life and not a restart (a restarted sensor's
+                // sequence starts below the last one): it does not count towards a resync, so a
+                // sensor that keeps re-sending its last frame goes stale.
                 ev.push(HealthKind::DuplicateSeq, f64::from(s.seq));
-                self.stale_seq_run += 1;
                 return out;
             }
             if d >= 1 << 31 {
@@ -330,23 +360,40 @@ impl SensorState {
         out.magnitude_3d_gal = magnitude_3d;
         out.metric_gal = metric;
 
-        // Health: self-test, flat-line, recovery.
+        // Health: self-test, flat-line (stuck away from the rest value), recovery.
         let flat = a == self.last_raw;
         self.last_raw = a;
+        let raw = [f64::from(a[0]), f64::from(a[1]), f64::from(a[2])];
+        let rest = *self.rest_gal.get_or_insert(raw);
+        let mut stuck = false;
         if flat {
-            let since = *self.flat_since_ns.get_or_insert(now);
-            if now.saturating_sub(since) >= self.flatline_ns {
+            if self.flat_since_ns.is_none() {
+                self.flat_since_ns = Some(now);
+                self.flat_ref_gal = rest;
+            }
+            let off_rest =
+                (0..3).any(|k| (raw[k] - self.flat_ref_gal[k]).abs() >= self.flatline_offset_gal);
+            stuck = off_rest || self.fault == Some(FaultKind::FlatLine);
+            let since = self.flat_since_ns.unwrap_or(now);
+            if off_rest && now.saturating_sub(since) >= self.flatline_ns {
                 self.set_fault(Some(FaultKind::FlatLine), ev);
             }
         } else {
             self.flat_since_ns = None;
         }
+        let mut next_rest = rest;
+        for (r, x) in next_rest.iter_mut().zip(raw) {
+            *r += self.rest_alpha * (x - *r);
+        }
+        self.rest_gal = Some(next_rest);
         if s.status & sample_status::SELF_TEST_FAILED != 0 {
             if self.fault != Some(FaultKind::SelfTest) {
                 ev.push(HealthKind::SelfTestFailed, 0.0);
             }
             self.set_fault(Some(FaultKind::SelfTest), ev);
-        } else if !flat {
+        } else if !stuck {
+            // Identical samples at the rest value (a quiet site) are good samples too, so a quiet
+            // sensor that went stale once votes again.
             self.good_run = self.good_run.saturating_add(1);
             if self.good_run >= self.recover_after_good {
                 self.rejects = 0;

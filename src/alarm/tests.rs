@@ -57,8 +57,8 @@ enum Step {
     Train(f64, u32, f32, u32),
     /// Samples for a sensor from t0 to t1 (s) at 100 Hz, with a shape.
     Accel(f64, f64, u32, Shape),
-    /// Sensor samples with a status bit set, t0..t1.
-    Status(f64, f64, u32, u32),
+    /// Samples of a shape with status bits, t0..t1.
+    AccelWith(f64, f64, u32, Shape, u32),
     /// An operator reset at t (s).
     Reset(f64),
 }
@@ -77,6 +77,25 @@ fn noise(i: u64, sensor: u32) -> f64 {
 
 /// Runs a scenario in virtual time (ticks every 10 ms) and returns the alarm trace.
 fn run(cfg: &Config, steps: &[Step], end_s: f64) -> Vec<(f64, BrakeAlarm, AlarmCause)> {
+    run_actions(cfg, steps, end_s, Some(10_000_000), 0)
+        .into_iter()
+        .filter_map(|(t, a)| match a {
+            Action::Alarm { alarm, cause } => Some(((t - T0) as f64 / 1e9, alarm, cause)),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Runs a scenario in virtual time and returns every action with the time of the call that
+/// produced it. Ticks every `tick_ns` (never with `None`; then once at the end); samples are
+/// delivered `sample_offset_ns` after their nominal time.
+fn run_actions(
+    cfg: &Config,
+    steps: &[Step],
+    end_s: f64,
+    tick_ns: Option<u64>,
+    sample_offset_ns: u64,
+) -> Vec<(u64, Action)> {
     #[derive(Debug)]
     enum Ev {
         Sample(AccelSample),
@@ -99,43 +118,33 @@ fn run(cfg: &Config, steps: &[Step], end_s: f64) -> Vec<(f64, BrakeAlarm, AlarmC
                 }),
             )),
             Step::Reset(t) => events.push((ns(t), order, Ev::Reset)),
-            Step::Accel(t0, t1, sensor, _) | Step::Status(t0, t1, sensor, _) => {
+            Step::Accel(t0, t1, sensor, _) | Step::AccelWith(t0, t1, sensor, ..) => {
+                let (shape, bits) = match *step {
+                    Step::Accel(.., shape) => (shape, 0),
+                    Step::AccelWith(.., shape, bits) => (shape, bits),
+                    _ => unreachable!(),
+                };
                 let n0 = (t0 * RATE_HZ).round() as u64;
                 let n1 = (t1 * RATE_HZ).round() as u64;
                 for i in n0..n1 {
                     let t = i as f64 / RATE_HZ;
-                    let (accel_gal, status) = match *step {
-                        Step::Accel(.., Shape::Noise(a)) => (
-                            [
-                                (a * noise(i, sensor)) as f32,
-                                (a * noise(i + 7, sensor)) as f32,
-                                980.0,
-                            ],
-                            0,
-                        ),
-                        Step::Accel(.., Shape::Sine(a, f)) => (
-                            [
-                                (0.5 * noise(i, sensor)) as f32,
-                                (a * (2.0 * std::f64::consts::PI * f * (t - t0)).sin()
-                                    + 0.5 * noise(i + 7, sensor))
-                                    as f32,
-                                980.0,
-                            ],
-                            0,
-                        ),
-                        Step::Accel(.., Shape::NaN) => ([f32::NAN; 3], 0),
-                        Step::Status(.., bits) => (
-                            [
-                                (0.5 * noise(i, sensor)) as f32,
-                                (0.5 * noise(i + 7, sensor)) as f32,
-                                980.0,
-                            ],
-                            bits,
-                        ),
-                        _ => unreachable!(),
+                    let accel_gal = match shape {
+                        Shape::Noise(a) => [
+                            (a * noise(i, sensor)) as f32,
+                            (a * noise(i + 7, sensor)) as f32,
+                            980.0,
+                        ],
+                        Shape::Sine(a, f) => [
+                            (0.5 * noise(i, sensor)) as f32,
+                            (a * (2.0 * std::f64::consts::PI * f * (t - t0)).sin()
+                                + 0.5 * noise(i + 7, sensor)) as f32,
+                            980.0,
+                        ],
+                        Shape::NaN => [f32::NAN; 3],
                     };
+                    let status = bits;
                     events.push((
-                        ns(t),
+                        ns(t) + sample_offset_ns,
                         order,
                         Ev::Sample(AccelSample {
                             t_ns: ns(t),
@@ -157,12 +166,14 @@ fn run(cfg: &Config, steps: &[Step], end_s: f64) -> Vec<(f64, BrakeAlarm, AlarmC
     let end = ns(end_s);
     loop {
         let next_ev = events.peek().map(|(t, _, _)| *t);
+        let tick_due = tick_ns.is_some() && next_tick <= end;
+        let event_first = next_ev.is_some_and(|te| te <= end && (!tick_due || te <= next_tick));
         let t = match next_ev {
-            Some(te) if te <= next_tick => te,
-            _ if next_tick <= end => next_tick,
+            Some(te) if event_first => te,
+            _ if tick_due => next_tick,
             _ => break,
         };
-        if Some(t) == next_ev && t <= next_tick {
+        if event_first {
             let (t, _, ev) = events.next().unwrap();
             match ev {
                 Ev::Sample(s) => {
@@ -173,12 +184,16 @@ fn run(cfg: &Config, steps: &[Step], end_s: f64) -> Vec<(f64, BrakeAlarm, AlarmC
             }
         } else {
             e.handle_tick(t);
-            next_tick += 10_000_000;
+            next_tick += tick_ns.unwrap_or(u64::MAX);
         }
         while let Some(a) = e.poll_action() {
-            if let Action::Alarm { alarm, cause } = a {
-                trace.push(((t - T0) as f64 / 1e9, alarm, cause));
-            }
+            trace.push((t, a));
+        }
+    }
+    if tick_ns.is_none() {
+        e.handle_tick(end);
+        while let Some(a) = e.poll_action() {
+            trace.push((end, a));
         }
     }
     trace
@@ -356,15 +371,16 @@ fn no_chatter_near_the_threshold() {
 }
 
 #[test]
-fn train_leaving_clears_its_alarm_and_new_train_inherits_section_latch() {
+fn train_leaving_keeps_its_alarm_and_new_train_inherits_section_latch() {
+    // Train 7 reports "left" once at 12.5 s and then nothing: it has left at 14.5 s
+    // (train_leave_confirm_s), keeping its latched alarm (no clear). With train 7 gone the section
+    // alarm is evaluated: a second quake with no train raises it, and train 9 entering inherits it.
     let cfg = one_sensor(&[]);
     let mut steps = reports(0.0, 12.0, 7, 350.0);
     steps.push(Step::Train(12.5, 7, 350.0, LEFT));
     steps.push(Step::Accel(0.0, 10.0, 1, Shape::Noise(2.0)));
     steps.push(Step::Accel(10.0, 11.0, 1, Shape::Sine(50.0, 2.0)));
     steps.push(Step::Accel(11.0, 20.0, 1, Shape::Noise(2.0)));
-    // With train 7 gone, the section alarm is evaluated, but the quake is over: nothing raises.
-    // Then a second quake with no train raises the section alarm, and train 9 entering inherits it.
     steps.push(Step::Accel(20.0, 22.0, 1, Shape::Sine(50.0, 2.0)));
     steps.push(Step::Accel(22.0, 30.0, 1, Shape::Noise(2.0)));
     steps.extend(reports(25.0, 30.0, 9, 120.0));
@@ -375,8 +391,6 @@ fn train_leaving_clears_its_alarm_and_new_train_inherits_section_latch() {
         &[
             (10.0, 10.1, 7, 1, true),
             (10.0, 10.1, 7, 0, true),
-            (12.5, 12.5, 7, 0, false),
-            (12.5, 12.5, 7, 1, false),
             (20.0, 20.1, 0, 1, true),
             (20.0, 20.1, 0, 0, true),
             (25.0, 25.0, 9, 0, true),
@@ -503,13 +517,15 @@ fn nan_samples_are_rejected_and_sensor_marked_faulty() {
 
 #[test]
 fn flat_line_sensor_stops_voting() {
+    // Sensor 2 freezes at 1 s at [3, 3, 3] Gal, far (> flatline_offset_gal) from its rest value
+    // (noise around [0, 0, 0]): flat-line after flatline_s = 2 s.
     let cfg = config(&[]);
     let mut e = Engine::new(&cfg, T0, 1);
     let mut faults = Vec::new();
     for i in 0..400u32 {
         let t = ns(f64::from(i) / 100.0);
         for s in 1..=3u32 {
-            let a = if s == 2 {
+            let a = if s == 2 && i >= 100 {
                 [3.0, 3.0, 3.0]
             } else {
                 [noise(u64::from(i), s) as f32, 0.0, 0.0]
@@ -541,7 +557,7 @@ fn flat_line_sensor_stops_voting() {
     assert_eq!(faults[0].0, 2);
     assert_eq!(faults[0].1, Some(FaultKind::FlatLine));
     assert!(
-        (faults[0].2 - 2.0).abs() < 0.02,
+        (faults[0].2 - 3.0).abs() < 0.02,
         "flat for flatline_s = 2 s: {faults:?}"
     );
 }
@@ -666,32 +682,6 @@ fn restarted_sensor_is_resynchronised() {
 }
 
 #[test]
-fn saturated_sensor_still_votes_and_self_test_failure_does_not() {
-    let cfg = config(&[]);
-    let mut steps = reports(0.0, 10.0, 7, 350.0);
-    steps.push(Step::Status(0.0, 10.0, 1, sample_status::SATURATED));
-    steps.push(Step::Status(0.0, 10.0, 2, sample_status::SELF_TEST_FAILED));
-    steps.push(Step::Accel(0.0, 10.0, 3, Shape::Noise(1.0)));
-    let trace = run(&cfg, &steps, 10.0);
-    assert!(trace.is_empty(), "{trace:?}");
-    let mut e = Engine::new(&cfg, T0, 1);
-    for i in 0..10u32 {
-        let t = ns(f64::from(i) / 100.0);
-        e.handle_sample(
-            t,
-            &AccelSample {
-                t_ns: t,
-                sensor_id: 2,
-                seq: i,
-                accel_gal: [0.1 * i as f32, 0.0, 0.0],
-                status: sample_status::SELF_TEST_FAILED,
-            },
-        );
-    }
-    assert_eq!(e.status(ns(0.1)).healthy_sensors, 2);
-}
-
-#[test]
 fn episodes_open_on_trigger_with_pre_buffer_and_close_after_post() {
     let cfg = one_sensor(&[]);
     let mut e = Engine::new(&cfg, T0, 42);
@@ -743,8 +733,18 @@ fn episodes_open_on_trigger_with_pre_buffer_and_close_after_post() {
 
 #[test]
 fn same_inputs_give_identical_decisions() {
-    let cfg = config(&[]);
-    let mut steps = reports(0.0, 30.0, 7, 300.0);
+    // Ticking every 10 ms, every 100 ms or never (once at the end) gives the same decisions, with
+    // the same timestamps: every time-driven change is applied at its own deadline. Samples arrive
+    // 3 ms after the 10 ms tick grid so that a tick and the next sample see a deadline differently.
+    // The scenario has every kind of deadline: a stale and a dropped train, a confirmed leave, a
+    // stale sensor that comes back, automatic releases, episode ends.
+    let cfg = config(&[("auto_reset = false", "auto_reset = true")]);
+    let mut steps = reports(0.0, 20.0, 7, 300.0);
+    steps.push(Step::Train(14.2, 7, 300.0, 0));
+    steps.extend(reports(0.0, 30.0, 9, 120.0));
+    for k in 0..3 {
+        steps.push(Step::Train(30.5 + 0.5 * f64::from(k), 9, 120.0, LEFT));
+    }
     for s in 1..=3 {
         steps.push(Step::Accel(0.0, 10.0, s, Shape::Noise(3.0)));
         steps.push(Step::Accel(
@@ -753,12 +753,57 @@ fn same_inputs_give_identical_decisions() {
             s,
             Shape::Sine(45.0 + f64::from(s), 1.7),
         ));
-        steps.push(Step::Accel(14.0, 30.0, s, Shape::Noise(3.0)));
+        if s == 3 {
+            steps.push(Step::Accel(14.0, 40.0, s, Shape::Noise(3.0)));
+            steps.push(Step::Accel(50.0, 100.0, s, Shape::Noise(3.0)));
+        } else {
+            steps.push(Step::Accel(14.0, 100.0, s, Shape::Noise(3.0)));
+        }
     }
-    let a = run(&cfg, &steps, 30.0);
-    let b = run(&cfg, &steps, 30.0);
-    assert!(!a.is_empty());
-    assert_eq!(format!("{a:?}"), format!("{b:?}"));
+    steps.push(Step::Reset(60.0));
+    let runs: Vec<Vec<(u64, Action)>> = [Some(10_000_000), Some(100_000_000), None]
+        .into_iter()
+        .map(|tick| run_actions(&cfg, &steps, 100.0, tick, 3_000_000))
+        .collect();
+    let alarms = alarms_of(&runs[0]);
+    assert!(
+        alarms.iter().any(|(_, a, _)| a.state == AlarmState::Raised)
+            && alarms.iter().any(|(_, _, c)| *c == AlarmCause::Released),
+        "{alarms:?}"
+    );
+    let kinds =
+        |r: &[(u64, Action)], f: fn(&Action) -> bool| r.iter().filter(|(_, a)| f(a)).count();
+    assert!(kinds(&runs[0], |a| matches!(a, Action::EpisodeClosed { .. })) >= 1);
+    assert!(
+        kinds(&runs[0], |a| matches!(
+            a,
+            Action::Threshold {
+                reason: ThresholdReason::Stale,
+                ..
+            }
+        )) >= 1
+    );
+    assert!(
+        kinds(&runs[0], |a| matches!(
+            a,
+            Action::SensorHealth {
+                fault: Some(FaultKind::Stale),
+                ..
+            }
+        )) >= 1
+    );
+    let d: Vec<Vec<String>> = runs.iter().map(|r| decisions(r)).collect();
+    for (name, other) in [("every 100 ms", &d[1]), ("never", &d[2])] {
+        let first = d[0].iter().zip(other.iter()).position(|(a, b)| a != b);
+        assert!(
+            d[0] == *other,
+            "ticking {name} differs from every 10 ms ({} vs {} actions), first at {first:?}: {:?} vs {:?}",
+            d[0].len(),
+            other.len(),
+            first.map(|i| &d[0][i]),
+            first.map(|i| &other[i])
+        );
+    }
 }
 
 /// One sample of a property run: the outcome, the threshold, whether the alarm was latched before,
@@ -948,4 +993,533 @@ proptest! {
             prop_assert_eq!(st.mode == Mode::Failed, st.healthy_sensors == 0);
         }
     }
+}
+
+/// Every action of a run, without the call times (they depend on the tick rate; the actions carry
+/// their own times).
+fn decisions(trace: &[(u64, Action)]) -> Vec<String> {
+    trace.iter().map(|(_, a)| format!("{a:?}")).collect()
+}
+
+fn alarms_of(trace: &[(u64, Action)]) -> Vec<(f64, BrakeAlarm, AlarmCause)> {
+    trace
+        .iter()
+        .filter_map(|(_, a)| match a {
+            Action::Alarm { alarm, cause } => {
+                Some(((alarm.sample_t_ns - T0) as f64 / 1e9, *alarm, *cause))
+            }
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn one_report_without_the_in_zone_bit_keeps_the_latched_alarm() {
+    // Issue 10 item 3: a single glitched report (no in-zone bit), and a single left-zone report
+    // followed by in-zone reports, must not clear the latched brake alarm of train 7.
+    let cfg = one_sensor(&[]);
+    let mut steps = reports(0.0, 14.0, 7, 350.0);
+    steps.push(Step::Train(14.25, 7, 350.0, 0));
+    steps.extend(reports(14.5, 20.0, 7, 350.0));
+    steps.push(Step::Train(20.25, 7, 350.0, LEFT));
+    steps.extend(reports(20.5, 40.0, 7, 350.0));
+    steps.extend(quake_on_sensor_1(40.0));
+    check(
+        &cfg,
+        &steps,
+        40.0,
+        &[(10.0, 10.1, 7, 1, true), (10.0, 10.1, 7, 0, true)],
+    );
+}
+
+#[test]
+fn train_that_left_keeps_its_latched_alarm_until_quiet_and_reset() {
+    // Issue 10 item 3: train 7 reports "left" from 14 s on; after train_leave_confirm_s (2 s) it
+    // has left: it no longer counts as in the zone (the section alarm is evaluated again: a second
+    // quake at 30 s raises it), but its latched alarm stays raised, its quiet still tracked (the
+    // 30 s quake counts), until quiet (30 s) and a reset: the reset at 50 s is refused, the one at
+    // 65 s releases the section's and train 7's levels.
+    let cfg = one_sensor(&[]);
+    let mut steps = reports(0.0, 13.5, 7, 350.0);
+    for k in 0..8 {
+        steps.push(Step::Train(14.0 + 0.5 * f64::from(k), 7, 350.0, LEFT));
+    }
+    steps.push(Step::Accel(0.0, 10.0, 1, Shape::Noise(2.0)));
+    steps.push(Step::Accel(10.0, 13.0, 1, Shape::Sine(50.0, 2.0)));
+    steps.push(Step::Accel(13.0, 30.0, 1, Shape::Noise(2.0)));
+    steps.push(Step::Accel(30.0, 31.0, 1, Shape::Sine(50.0, 2.0)));
+    steps.push(Step::Accel(31.0, 70.0, 1, Shape::Noise(2.0)));
+    steps.push(Step::Reset(50.0));
+    steps.push(Step::Reset(65.0));
+    check(
+        &cfg,
+        &steps,
+        70.0,
+        &[
+            (10.0, 10.1, 7, 1, true),
+            (10.0, 10.1, 7, 0, true),
+            (30.0, 30.1, 0, 1, true),
+            (30.0, 30.1, 0, 0, true),
+            (65.0, 65.0, 0, 0, false),
+            (65.0, 65.0, 0, 1, false),
+            (65.0, 65.0, 7, 0, false),
+            (65.0, 65.0, 7, 1, false),
+        ],
+    );
+    let trace = run_actions(&cfg, &steps, 70.0, Some(10_000_000), 0);
+    let left: Vec<f64> = trace
+        .iter()
+        .filter_map(|(_, a)| match a {
+            Action::Threshold {
+                t_ns,
+                train_id: 7,
+                reason: ThresholdReason::Left,
+                ..
+            } => Some((*t_ns - T0) as f64 / 1e9),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(left, vec![16.0], "left = first left report + 2 s");
+}
+
+#[test]
+fn train_id_zero_is_rejected_and_counted() {
+    // Issue 10 item 4: id 0 is the section alarm on the wire. A "train 0" at 150 km/h must not take
+    // a slot (its alarms would look like section alarms at its own threshold): it is rejected, the
+    // zone counts as empty, and the section alarm (line maximum, 36 Gal) raises on the quake.
+    let cfg = one_sensor(&[]);
+    let mut steps = reports(0.0, 20.0, 0, 150.0);
+    steps.extend(quake_on_sensor_1(20.0));
+    let trace = run_actions(&cfg, &steps, 20.0, Some(10_000_000), 0);
+    let alarms = alarms_of(&trace);
+    assert!(
+        alarms.len() == 2
+            && alarms.iter().all(|(_, a, _)| a.train_id == 0
+                && (a.threshold_gal == 36.0 || (a.threshold_gal - 25.2).abs() < 1e-4)),
+        "{alarms:?}"
+    );
+    let mut e = Engine::new(&cfg, T0, 1);
+    e.handle_train(
+        T0,
+        &TrainReport {
+            t_ns: T0,
+            position_m: 0.0,
+            train_id: 0,
+            speed_kmh: 150.0,
+            flags: IN,
+        },
+    );
+    assert_eq!(e.status(T0).trains_in_zone, 0);
+    assert_eq!(e.counters().rejected_train_reports, 1); // new-api
+    assert_eq!(e.threshold_gal(0), Some(36.0));
+}
+
+#[test]
+fn silent_train_is_dropped_and_keeps_its_latched_alarm() {
+    // Issue 10 item 5: train 7 stops reporting at 12 s with its brake alarm latched. After
+    // train_drop_after_s (60 s) it is dropped (no longer in the zone), but its alarm stays latched
+    // until the reset at 90 s (quiet since ≈ 13 s).
+    let cfg = one_sensor(&[]);
+    let mut steps = reports(0.0, 12.0, 7, 350.0);
+    steps.extend(quake_on_sensor_1(95.0));
+    steps.push(Step::Reset(90.0));
+    let trace = run_actions(&cfg, &steps, 95.0, Some(10_000_000), 0);
+    let left: Vec<f64> = trace
+        .iter()
+        .filter_map(|(_, a)| match a {
+            Action::Threshold {
+                t_ns,
+                train_id: 7,
+                reason: ThresholdReason::Left,
+                ..
+            } => Some((*t_ns - T0) as f64 / 1e9),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(left.len(), 1, "{left:?}");
+    assert!((left[0] - 72.0).abs() < 1e-3, "dropped at {left:?}");
+    let alarms = alarms_of(&trace);
+    let cleared: Vec<_> = alarms
+        .iter()
+        .filter(|(_, a, _)| a.state == AlarmState::Cleared)
+        .collect();
+    assert_eq!(cleared.len(), 2, "{alarms:?}");
+    assert!(
+        cleared
+            .iter()
+            .all(|(t, a, c)| a.train_id == 7 && *c == AlarmCause::Released && *t == 90.0),
+        "{alarms:?}"
+    );
+    let mut e = Engine::new(&cfg, T0, 1);
+    // Driven directly: the train is in the zone until 61 s, then not.
+    e.handle_train(
+        T0,
+        &TrainReport {
+            t_ns: T0,
+            position_m: 0.0,
+            train_id: 7,
+            speed_kmh: 350.0,
+            flags: IN,
+        },
+    );
+    e.handle_tick(ns(59.0));
+    assert_eq!(e.status(ns(59.0)).trains_in_zone, 1);
+    e.handle_tick(ns(61.0));
+    assert_eq!(e.status(ns(61.0)).trains_in_zone, 0);
+}
+
+#[test]
+fn full_table_of_silent_trains_does_not_leave_a_new_train_uncovered() {
+    // Issue 10 item 5: max_trains = 2, trains 1 and 2 go silent at 0.5 s. Train 3 arrives at 5 s
+    // at 150 km/h: it takes the slot of a stale silent train (evicted; the section alarm covers
+    // it until its drop time) and gets its own alarm at its own threshold (0.7 × 60 = 42 Gal).
+    let cfg = one_sensor(&[("max_trains = 16", "max_trains = 2")]);
+    let mut steps = reports(0.0, 0.5, 1, 350.0);
+    steps.extend(reports(0.0, 0.5, 2, 350.0));
+    steps.extend(reports(5.0, 20.0, 3, 150.0));
+    steps.extend(quake_on_sensor_1(20.0));
+    let alarms = run(&cfg, &steps, 20.0);
+    let raised = |train: u32, level: u32| {
+        alarms.iter().any(|(_, a, _)| {
+            a.train_id == train && a.level == level && a.state == AlarmState::Raised
+        })
+    };
+    assert!(raised(3, 1), "train 3 has its own slot: {alarms:?}");
+    assert!(!raised(3, 0), "50 Gal < EAT(150) = 60 Gal: {alarms:?}");
+    assert!(
+        raised(0, 0),
+        "the evicted train is covered by the section: {alarms:?}"
+    );
+    assert!(raised(2, 0), "train 2 (stale, line maximum): {alarms:?}");
+}
+
+/// Deterministic standard normal numbers (ChaCha8, Box–Muller).
+struct Gauss(rand_chacha::ChaCha8Rng);
+
+impl Gauss {
+    fn new(seed: u64) -> Gauss {
+        use rand::SeedableRng;
+        Gauss(rand_chacha::ChaCha8Rng::seed_from_u64(seed))
+    }
+
+    fn next(&mut self) -> f64 {
+        use rand::Rng;
+        let u1: f64 = self.0.random::<f64>().max(1e-300);
+        let u2: f64 = self.0.random::<f64>();
+        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+    }
+}
+
+/// Ten minutes of a quiet site: three sensors at 100 Hz with 0.005 Gal rms noise on offsets (a
+/// tilt, gravity on z, one sensor with gravity removed, one offset on a rounding boundary),
+/// delivered either through the CAN codec (0.1 Gal, u8 sequence widened as the daemon does) or as
+/// iceoryx2 f32 values from a 0.1 Gal digitiser. A train at 350 km/h is in the zone throughout.
+fn quiet_site(via_can: bool) -> Vec<Action> {
+    use crate::io::can::codec::{CanCodec, CanIdMap, Decoded};
+    let cfg = config(&[]);
+    let codec = CanCodec::new(CanIdMap::default()).unwrap();
+    let mut widener = crate::io::can::SeqWidener::new();
+    let offsets: [[f64; 3]; 3] = [
+        [0.32, -0.41, 980.665],
+        [0.05, 0.0, 979.93],
+        [-1.23, 0.77, 0.0],
+    ];
+    let mut gauss = Gauss::new(10);
+    let mut e = Engine::new(&cfg, T0, 1);
+    let mut actions = Vec::new();
+    for i in 0..(600 * 100u64) {
+        let t = T0 + i * 10_000_000;
+        if i % 50 == 0 {
+            e.handle_train(
+                t,
+                &TrainReport {
+                    t_ns: t,
+                    position_m: 0.0,
+                    train_id: 7,
+                    speed_kmh: 350.0,
+                    flags: IN,
+                },
+            );
+        }
+        for (k, off) in offsets.iter().enumerate() {
+            let sensor_id = k as u32 + 1;
+            let x: [f64; 3] = std::array::from_fn(|a| off[a] + 0.005 * gauss.next());
+            let sample = if via_can {
+                let s = AccelSample {
+                    t_ns: t,
+                    sensor_id,
+                    seq: i as u32,
+                    accel_gal: x.map(|v| v as f32),
+                    status: 0,
+                };
+                let f = codec.encode_accel(&s).unwrap();
+                let Ok(Decoded::Accel(mut d)) = codec.decode(u32::from(f.id), &f.data, t) else {
+                    panic!("decode")
+                };
+                d.seq = widener.widen(d.sensor_id, d.seq);
+                d
+            } else {
+                AccelSample {
+                    t_ns: t,
+                    sensor_id,
+                    seq: i as u32,
+                    accel_gal: x.map(|v| ((v * 10.0).round() / 10.0) as f32),
+                    status: 0,
+                }
+            };
+            e.handle_sample(t + 100_000 * k as u64, &sample);
+        }
+        if i % 10 == 0 {
+            e.handle_tick(t + 1_000_000);
+        }
+        actions.extend(std::iter::from_fn(|| e.poll_action()));
+    }
+    assert_eq!(e.status(T0 + 600_000_000_000).mode, Mode::Normal);
+    actions
+}
+
+#[test]
+fn quiet_site_is_not_taken_for_dead_sensors() {
+    // Issue 10 item 6: ten minutes of 0.005 Gal rms noise, rounded to 0.1 Gal — no health fault,
+    // no alarm, through the CAN codec and as iceoryx2 values.
+    for via_can in [true, false] {
+        let actions = quiet_site(via_can);
+        let bad: Vec<_> = actions
+            .iter()
+            .filter(|a| {
+                matches!(
+                    a,
+                    Action::SensorHealth { .. } | Action::Alarm { .. } | Action::Mode { .. }
+                )
+            })
+            .take(5)
+            .collect();
+        assert!(bad.is_empty(), "via CAN {via_can}: {bad:?}");
+    }
+}
+
+/// The first fault of sensor 2 when, after 5 s of normal noise, its samples become `frozen(i)`.
+fn first_fault_of_frozen_sensor_2(
+    frozen: impl Fn(u32, [f32; 3]) -> AccelSample,
+) -> Option<(FaultKind, f64)> {
+    let cfg = config(&[]);
+    let mut e = Engine::new(&cfg, T0, 1);
+    let mut last = [0f32; 3];
+    for i in 0..1500u32 {
+        let t = ns(f64::from(i) / 100.0);
+        for s in 1..=3u32 {
+            let normal = AccelSample {
+                t_ns: t,
+                sensor_id: s,
+                seq: i,
+                accel_gal: [
+                    noise(u64::from(i), s) as f32,
+                    noise(u64::from(i) + 7, s) as f32,
+                    980.0,
+                ],
+                status: 0,
+            };
+            let sample = if s == 2 && i >= 500 {
+                frozen(i, last)
+            } else {
+                normal
+            };
+            if s == 2 && i < 500 {
+                last = normal.accel_gal;
+            }
+            e.handle_sample(t, &sample);
+        }
+        e.handle_tick(t);
+        while let Some(a) = e.poll_action() {
+            if let Action::SensorHealth {
+                sensor_id: 2,
+                fault: Some(f),
+                t_ns,
+            } = a
+            {
+                return Some((f, (t_ns - T0) as f64 / 1e9));
+            }
+        }
+    }
+    None
+}
+
+#[test]
+fn a_sensor_that_really_stopped_is_still_caught() {
+    // Issue 10 item 6. (a) Frozen away from its rest value (mid-motion, 3 Gal off) while its
+    // sequence advances: flat-line after flatline_s = 2 s.
+    let f = first_fault_of_frozen_sensor_2(|i, _| AccelSample {
+        t_ns: ns(f64::from(i) / 100.0),
+        sensor_id: 2,
+        seq: i,
+        accel_gal: [3.0, -2.5, 980.0],
+        status: 0,
+    });
+    let (kind, t) = f.unwrap();
+    assert_eq!(kind, FaultKind::FlatLine);
+    assert!((t - 7.0).abs() < 0.02, "{t}");
+    // (b) Re-sending its last frame (same sequence number, same values, fresh receive time): the
+    // repeats are dropped, never count as a restart, and the sensor goes stale after
+    // stale_after_periods (20 × 10 ms) — whatever its values.
+    let f = first_fault_of_frozen_sensor_2(|i, last| AccelSample {
+        t_ns: ns(f64::from(i) / 100.0),
+        sensor_id: 2,
+        seq: 499,
+        accel_gal: last,
+        status: 0,
+    });
+    let (kind, t) = f.unwrap();
+    assert_eq!(kind, FaultKind::Stale);
+    assert!((t - 5.19).abs() < 0.02, "{t}");
+    // (c) Constant at its rest value with its self-test bit: self-test.
+    let f = first_fault_of_frozen_sensor_2(|i, _| AccelSample {
+        t_ns: ns(f64::from(i) / 100.0),
+        sensor_id: 2,
+        seq: i,
+        accel_gal: [0.0, 0.0, 980.0],
+        status: sample_status::SELF_TEST_FAILED,
+    });
+    assert_eq!(f.map(|f| f.0), Some(FaultKind::SelfTest));
+}
+
+#[test]
+fn every_health_event_of_a_sample_is_published() {
+    // Issue 10 item 12: one sample with a sequence gap, a time jump, and the saturated, clock and
+    // self-test bits gives five health events; all five reach the action stream.
+    let cfg = one_sensor(&[]);
+    let mut e = Engine::new(&cfg, T0, 1);
+    for i in 0..10u32 {
+        let t = ns(f64::from(i) / 100.0);
+        e.handle_sample(
+            t,
+            &AccelSample {
+                t_ns: t,
+                sensor_id: 1,
+                seq: i,
+                accel_gal: [0.1 * i as f32, 0.0, 0.0],
+                status: 0,
+            },
+        );
+    }
+    while e.poll_action().is_some() {}
+    let t = ns(0.1);
+    e.handle_sample(
+        t,
+        &AccelSample {
+            t_ns: t + 2_000_000_000,
+            sensor_id: 1,
+            seq: 15,
+            accel_gal: [1.0, 0.0, 0.0],
+            status: sample_status::SATURATED
+                | sample_status::CLOCK_UNSYNCED
+                | sample_status::SELF_TEST_FAILED,
+        },
+    );
+    let kinds: Vec<HealthKind> = std::iter::from_fn(|| e.poll_action())
+        .filter_map(|a| match a {
+            Action::Health { kind, .. } => Some(kind),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(
+        kinds,
+        vec![
+            HealthKind::Gap,
+            HealthKind::TimeJump,
+            HealthKind::Saturated,
+            HealthKind::ClockUnsynced,
+            HealthKind::SelfTestFailed
+        ]
+    );
+}
+
+#[test]
+fn reset_applies_due_deadlines_first() {
+    // Issue 10 item 12: the single sensor stops at 45 s, nothing else arrives and nobody ticks; a
+    // reset at 50 s must first see that the sensor went stale at 45.2 s (no healthy sensor: quiet
+    // cannot be observed) and refuse, instead of releasing the alarm.
+    let cfg = one_sensor(&[]);
+    let mut steps = reports(0.0, 45.0, 7, 350.0);
+    steps.extend(quake_on_sensor_1(45.0));
+    steps.push(Step::Reset(50.0));
+    let trace = run_actions(&cfg, &steps, 50.0, None, 0);
+    let alarms = alarms_of(&trace);
+    assert!(
+        alarms.iter().all(|(_, a, _)| a.state == AlarmState::Raised),
+        "{alarms:?}"
+    );
+    assert!(
+        trace
+            .iter()
+            .any(|(_, a)| matches!(a, Action::ResetRefused { remaining_s, .. } if remaining_s.is_infinite())),
+        "{trace:?}"
+    );
+}
+
+#[test]
+fn input_fault_applies_due_deadlines_first() {
+    // Issue 10 item 12: a link-down report at 6 s after the sensors went silent at 5 s gives the
+    // same decisions whether or not a tick came first.
+    let cfg = config(&[]);
+    let run_fault = |tick_first: bool| {
+        let mut e = Engine::new(&cfg, T0, 1);
+        for i in 0..500u32 {
+            let t = ns(f64::from(i) / 100.0);
+            for s in 1..=3u32 {
+                e.handle_sample(
+                    t,
+                    &AccelSample {
+                        t_ns: t,
+                        sensor_id: s,
+                        seq: i,
+                        accel_gal: [noise(u64::from(i), s) as f32, 0.0, 980.0],
+                        status: 0,
+                    },
+                );
+            }
+        }
+        if tick_first {
+            e.handle_tick(ns(6.0));
+        }
+        e.handle_input_fault(ns(6.0), 0, InputFault::LinkDown);
+        e.handle_tick(ns(6.0));
+        std::iter::from_fn(|| e.poll_action())
+            .map(|a| format!("{a:?}"))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(run_fault(false), run_fault(true));
+}
+
+#[test]
+fn saturated_sensor_still_votes_and_self_test_failure_does_not() {
+    // 1oo3, so that one sensor's vote decides; EAT(350) = 36 Gal. A saturated sensor still measures
+    // (at least) its rail: its 50 Gal motion, flagged saturated, must raise the brake alarm.
+    let cfg = config(&[("k = 2", "k = 1")]);
+    let shaken = |sensor: u32, bits: u32| {
+        let mut steps = reports(0.0, 20.0, 7, 350.0);
+        for s in (1..=3).filter(|&s| s != sensor) {
+            steps.push(Step::Accel(0.0, 20.0, s, Shape::Noise(1.0)));
+        }
+        steps.push(Step::AccelWith(0.0, 10.0, sensor, Shape::Noise(1.0), bits));
+        steps.push(Step::AccelWith(
+            10.0,
+            13.0,
+            sensor,
+            Shape::Sine(50.0, 2.0),
+            bits,
+        ));
+        steps.push(Step::AccelWith(13.0, 20.0, sensor, Shape::Noise(1.0), bits));
+        run(&cfg, &steps, 20.0)
+    };
+    let sat = shaken(1, sample_status::SATURATED);
+    assert!(
+        sat.iter()
+            .any(|(_, a, _)| a.train_id == 7 && a.level == 0 && a.state == AlarmState::Raised),
+        "{sat:?}"
+    );
+    // The same motion on a sensor whose self-test failed raises nothing.
+    let st = shaken(2, sample_status::SELF_TEST_FAILED);
+    assert!(st.is_empty(), "{st:?}");
+    // And without any flag it would have (so the case above means something).
+    assert!(!shaken(2, 0).is_empty());
 }

@@ -63,11 +63,11 @@ impl Snapshot {
         let Entry::Msg(m) = e else { return };
         match m {
             RecordMsg::Train { report, .. } => {
-                let leaving = report.flags & train_flags::LEFT_ZONE != 0
-                    || report.flags & train_flags::IN_ZONE == 0;
-                if leaving {
-                    self.trains.remove(&report.train_id);
-                } else {
+                // A report without the in-zone bit does not remove a train: the engine decides
+                // when it has left (its `Threshold` action with reason `left`, below).
+                let in_zone = report.flags & train_flags::IN_ZONE != 0
+                    && report.flags & train_flags::LEFT_ZONE == 0;
+                if in_zone {
                     self.trains.insert(report.train_id, *m);
                 }
             }
@@ -77,6 +77,7 @@ impl Snapshot {
                 } => {
                     if *reason == crate::alarm::ThresholdReason::Left {
                         self.thresholds.remove(train_id);
+                        self.trains.remove(train_id);
                     } else {
                         self.thresholds.insert(*train_id, *m);
                     }
