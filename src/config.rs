@@ -1784,6 +1784,27 @@ mod tests {
     }
 
     #[test]
+    fn lowpass_at_or_above_0_45_of_a_sensor_rate_names_the_sensor_and_rate() {
+        // Issue 10 item 14: the 25 Hz low-pass with sensor 2 at 50 Hz (limit 22.5 Hz) used to be
+        // dropped silently for that sensor.
+        let text = with(
+            "rate_hz = 100.0\n\n[[sensor]]\nid = 3",
+            "rate_hz = 50.0\n\n[[sensor]]\nid = 3",
+        );
+        let err = Config::from_toml(&text, "test.toml")
+            .unwrap_err()
+            .to_string();
+        let line = line_of(&text, "lowpass_hz = 25.0");
+        assert!(err.starts_with(&format!("test.toml:{line}:")), "{err}");
+        for phrase in ["alarm.lowpass_hz", "sensor[2]", "id 2", "50 Hz", "22.5 Hz"] {
+            assert!(err.contains(phrase), "{err} (want {phrase:?})");
+        }
+        // Just below the limit is accepted: 22.4 Hz at 50 Hz.
+        let ok = text.replacen("lowpass_hz = 25.0", "lowpass_hz = 22.4", 1);
+        assert!(Config::from_toml(&ok, "test.toml").is_ok());
+    }
+
+    #[test]
     fn empty_sensor_list_is_an_error() {
         let text: String = DEFAULT_CONFIG_TOML
             .split("[[sensor]]")
