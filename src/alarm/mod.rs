@@ -98,8 +98,9 @@ pub enum HealthKind {
     ClockUnsynced,
     /// The sensor's self-test failed.
     SelfTestFailed,
-    /// Many old or duplicate samples in a row: the sensor restarted; its sequence and clock are
-    /// taken afresh (value: the new sequence number).
+    /// Many old samples (sequence or time going back) in a row: the sensor restarted; its
+    /// sequence and clock are taken afresh (value: the new sequence number). Repeats of the last
+    /// sequence number do not count: a sensor re-sending its last frame goes stale instead.
     Resync,
 }
 

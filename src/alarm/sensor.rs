@@ -145,7 +145,7 @@ pub(super) struct SensorState {
     flat_ref_gal: [f64; 3],
     fault: Option<FaultKind>,
     rejects: u32,
-    /// Consecutive samples dropped as old or duplicate; enough of them mean the sensor restarted.
+    /// Consecutive samples dropped as old (not repeats); enough of them mean the sensor restarted.
     stale_seq_run: u32,
     good_run: u32,
     saturated: bool,
