@@ -184,8 +184,14 @@ pub mod raw {
         pub coincidence_window_s: f64,
         pub on_all_sensors_failed: String,
         pub max_trains: u32,
+        #[serde(default = "default_latched_file")]
+        pub latched_file: String,
         #[serde(default)]
         pub level: Vec<Level>,
+    }
+
+    fn default_latched_file() -> String {
+        "latched-alarms.json".into()
     }
 
     #[derive(Debug, Deserialize)]
@@ -341,6 +347,9 @@ pub struct AlarmConfig {
     pub on_all_sensors_failed: AllFailedPolicy,
     /// Trains tracked at once.
     pub max_trains: u32,
+    /// Where the daemon keeps its latched alarms across restarts (relative to the working
+    /// directory; under systemd that is the unit's `StateDirectory`).
+    pub latched_file: PathBuf,
     /// Extra levels, numbered from 1.
     pub levels: Vec<LevelConfig>,
 }
@@ -1029,6 +1038,15 @@ impl Validator<'_> {
                 1,
                 256,
             )?,
+            latched_file: {
+                if a.latched_file.trim().is_empty() {
+                    return Err(self.err(
+                        &[Key("alarm"), Key("latched_file")],
+                        "is empty; expected a file path",
+                    ));
+                }
+                PathBuf::from(&a.latched_file)
+            },
             levels,
         };
 

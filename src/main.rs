@@ -79,6 +79,12 @@ enum Command {
     },
 }
 
+/// How long `railquake reset` waits for the daemon's answer.
+const RESET_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(3);
+
+/// Exit code of `railquake reset` when no daemon answers.
+const EXIT_NO_DAEMON: u8 = 3;
+
 /// An error with the exit code it maps to.
 struct Failure {
     code: u8,
@@ -217,10 +223,33 @@ fn real_main(cli: Cli) -> Result<(), Failure> {
         }
         Command::Reset { config } => {
             let cfg = load_config(&config)?;
-            railquake::service::send_reset(&cfg.iceoryx2.service_prefix)
-                .context("sending reset")?;
-            println!("reset sent to {}/reset", cfg.iceoryx2.service_prefix);
-            Ok(())
+            let prefix = &cfg.iceoryx2.service_prefix;
+            match railquake::service::send_reset(prefix, RESET_TIMEOUT) {
+                Ok(a) if a.result == railquake::service::RESET_ACCEPTED => {
+                    println!(
+                        "reset accepted by the daemon on {prefix}/reset: {} alarm(s) released, none latched",
+                        a.released
+                    );
+                    Ok(())
+                }
+                Ok(a) => {
+                    println!(
+                        "reset refused by the daemon on {prefix}/reset: {} alarm(s) released, {} still latched, {:.1} s of quiet still needed",
+                        a.released, a.still_latched, a.remaining_quiet_s
+                    );
+                    Err(Failure {
+                        code: 1,
+                        error: anyhow::anyhow!("reset refused: not quiet long enough"),
+                    })
+                }
+                Err(e @ railquake::service::ResetError::NoDaemon { .. }) => Err(Failure {
+                    code: EXIT_NO_DAEMON,
+                    error: e.into(),
+                }),
+                Err(e) => Err(Failure::from(
+                    anyhow::Error::from(e).context("sending reset"),
+                )),
+            }
         }
         Command::Simulate(args) => {
             let mut out = std::io::stdout().lock();

@@ -14,10 +14,11 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use iceoryx2::prelude::*;
 
-use crate::alarm::{Action, AlarmCause, Engine, HealthKind, InputFault};
+use crate::alarm::persist::LatchedSet;
+use crate::alarm::{Action, AlarmCause, Engine, HealthKind, InputFault, WarningKind};
 use crate::config::{Config, InputConfig};
 use crate::io::can::{CanCodec, CanInput, CanIoError, CanOutput, SeqWidener};
-use crate::io::ice::{self, DaemonPorts, IceError, Input, Qos, ServiceNames};
+use crate::io::ice::{self, DaemonPorts, IceError, Qos, ServiceNames};
 use crate::io::input::{InputEvent, InputSource};
 use crate::io::payload;
 use crate::record::{RecordMsg, Recorder, RecorderHandle, RecorderSettings, RecorderThread};
@@ -105,6 +106,34 @@ pub enum SideEvent {
     Action(Action),
     /// A heartbeat that was published.
     Status(crate::types::Status),
+    /// Something the hot thread did or met that only needs a log line.
+    Hot(HotEvent),
+}
+
+/// What the hot thread would have logged: it writes no log line itself (a blocked stderr or
+/// journald must never delay an alarm), the side thread does.
+#[derive(Debug, Clone, Copy)]
+pub enum HotEvent {
+    /// The daemon itself did not run for `gap_ns` (SIGSTOP, a frozen VM or cgroup): the gap was
+    /// held back from the engine's clock, so the buffered inputs count as on time.
+    Stall {
+        /// Time between two iterations, ns.
+        gap_ns: u64,
+    },
+    /// An iceoryx2 receive failed (counted as an input fault).
+    ReceiveError {
+        /// `accel`, `train` or `reset`.
+        service: &'static str,
+        /// What iceoryx2 said.
+        error: iceoryx2::port::ReceiveError,
+    },
+    /// An operator reset was answered.
+    Reset {
+        /// The answer.
+        answer: ResetAnswer,
+        /// Whether the answer reached the requester.
+        answered: bool,
+    },
 }
 
 /// A preallocated log of latencies, ns. Pushing never allocates; beyond capacity values are only
@@ -158,6 +187,10 @@ pub struct HotSummary {
     pub heartbeats: u64,
     /// Side events dropped because the side queue was full.
     pub side_dropped: u64,
+    /// Stalls of the daemon detected (and held back from the engine's clock).
+    pub stalls: u64,
+    /// iceoryx2 receive failures (each an input fault).
+    pub receive_errors: u64,
     /// Latencies, if requested.
     pub latency: Option<HotLatency>,
 }
@@ -171,6 +204,9 @@ pub struct StartOptions {
     pub latency_capacity: Option<usize>,
     /// Record episodes to MCAP in `cfg.record.dir` (the daemon and the demo do; tests opt in).
     pub record: bool,
+    /// Keep latched alarms in `cfg.alarm.latched_file` and restore them at start (the daemon
+    /// does; tests opt in).
+    pub persist: bool,
 }
 
 /// Shared between the hot thread and the shell.
@@ -180,6 +216,8 @@ struct Shared {
     /// Monotonic ns of the hot loop's last iteration (for the watchdog).
     alive_mono_ns: AtomicU64,
     side_dropped: AtomicU64,
+    /// Alarm changes the persistence thread could not take (its queue was full).
+    persist_dropped: AtomicU64,
 }
 
 /// A running daemon: the hot thread and the side thread.
@@ -189,6 +227,8 @@ pub struct Daemon {
     clock: Clock,
     hot: Option<JoinHandle<Result<HotSummary, ServiceError>>>,
     side: Option<JoinHandle<()>>,
+    persist: Option<JoinHandle<()>>,
+    recorder: Option<RecorderGuard>,
 }
 
 impl Daemon {
@@ -196,19 +236,51 @@ impl Daemon {
     pub fn start(cfg: Config, opts: StartOptions) -> Result<Daemon, ServiceError> {
         let clock = Clock::new();
         let shared = Arc::new(Shared::default());
+        // The recorder (and its recovery of leftovers, which logs) starts here, not on the hot
+        // thread: the hot thread writes no log line.
+        let start_ns = clock.now_ns();
+        let recorder = RecorderGuard::start(&cfg, opts.record, start_ns);
+        let recorder_handle = recorder.handle();
+        let (restore, persist_tx, persist) = if opts.persist {
+            let path = cfg.alarm.latched_file.clone();
+            let restore = load_latched(&path);
+            let (tx, rx) = sync_channel::<Action>(PERSIST_QUEUE);
+            let initial = restore.clone();
+            let t = std::thread::Builder::new()
+                .name("rq-persist".into())
+                .spawn(move || persist_loop(&path, initial, rx))
+                .map_err(|e| ServiceError::Thread {
+                    name: "rq-persist",
+                    detail: e.to_string(),
+                })?;
+            (restore, Some(tx), Some(t))
+        } else {
+            (LatchedSet::new(), None, None)
+        };
         let (side_tx, side_rx) = sync_channel::<SideEvent>(65_536);
+        let side_interval = Duration::from_secs_f64(HEALTH_LOG_INTERVAL_S);
         let side = std::thread::Builder::new()
             .name("rq-side".into())
-            .spawn(move || side_loop(side_rx))
+            .spawn(move || side_loop(side_rx, side_interval))
             .map_err(|e| ServiceError::Thread {
                 name: "rq-side",
                 detail: e.to_string(),
             })?;
         let (ready_tx, ready_rx) = sync_channel::<Result<(), String>>(1);
         let hot_shared = Arc::clone(&shared);
+        let ready_line = ReadyLine::new(&cfg);
         let hot = std::thread::Builder::new()
-            .name("rq-hot".into())
-            .spawn(move || hot_thread(&cfg, clock, &hot_shared, &side_tx, &ready_tx, &opts))
+            .name(HOT_THREAD_NAME.into())
+            .spawn(move || {
+                let start = HotStart {
+                    clock,
+                    start_ns,
+                    recorder: recorder_handle,
+                    restore,
+                    persist: persist_tx,
+                };
+                hot_thread(&cfg, start, &hot_shared, &side_tx, &ready_tx, &opts)
+            })
             .map_err(|e| ServiceError::Thread {
                 name: "rq-hot",
                 detail: e.to_string(),
@@ -218,9 +290,14 @@ impl Daemon {
             clock,
             hot: Some(hot),
             side: Some(side),
+            persist,
+            recorder: Some(recorder),
         };
         match ready_rx.recv() {
-            Ok(Ok(())) => Ok(d),
+            Ok(Ok(())) => {
+                ready_line.log();
+                Ok(d)
+            }
             Ok(Err(_)) | Err(_) => {
                 // The hot thread ended: its own error says why.
                 match d.join() {
@@ -260,6 +337,12 @@ impl Daemon {
             name: "rq-hot",
             detail: "panicked".into(),
         })?;
+        // The recorder finishes its files once the hot thread (its only producer) has ended; so
+        // does the persistence thread.
+        drop(self.recorder.take());
+        if let Some(p) = self.persist.take() {
+            let _ = p.join();
+        }
         // The hot thread dropped its sender; the side thread drains and ends.
         if let Some(side) = self.side.take() {
             let _ = side.join();
@@ -277,9 +360,60 @@ impl Drop for Daemon {
     }
 }
 
+/// The name of the hot thread (tests that watch it, e.g. for allocations, find it by this name).
+pub const HOT_THREAD_NAME: &str = "rq-hot";
+
+/// Health and warning log lines are rate-limited to one per sensor (or train) and kind per this
+/// interval, with the count of the ones folded into it.
+pub const HEALTH_LOG_INTERVAL_S: f64 = 10.0;
+
+/// What the hot thread gets from [`Daemon::start`].
+struct HotStart {
+    clock: Clock,
+    start_ns: TimeNs,
+    recorder: Option<RecorderHandle>,
+    /// Latched alarms of the previous run.
+    restore: LatchedSet,
+    /// The persistence thread's queue of alarm changes, if persisting.
+    persist: Option<SyncSender<Action>>,
+}
+
+/// The "hot path ready" log line, prepared before the hot thread starts and written by the caller
+/// of [`Daemon::start`] once the hot thread is ready.
+struct ReadyLine {
+    prefix: String,
+    sensors: usize,
+    vote: String,
+    eat: &'static str,
+    config_hash: u64,
+}
+
+impl ReadyLine {
+    fn new(cfg: &Config) -> ReadyLine {
+        ReadyLine {
+            prefix: cfg.iceoryx2.service_prefix.clone(),
+            sensors: cfg.sensors.len(),
+            vote: format!("{}oo{}", cfg.vote_k, cfg.vote_n()),
+            eat: cfg.eat.provenance().source.as_str(),
+            config_hash: cfg.config_hash,
+        }
+    }
+
+    fn log(&self) {
+        tracing::info!(
+            prefix = %self.prefix,
+            sensors = self.sensors,
+            vote = %self.vote,
+            eat = self.eat,
+            config_hash = %format!("{:016x}", self.config_hash),
+            "hot path ready"
+        );
+    }
+}
+
 fn hot_thread(
     cfg: &Config,
-    clock: Clock,
+    start: HotStart,
     shared: &Shared,
     side: &SyncSender<SideEvent>,
     ready: &SyncSender<Result<(), String>>,
@@ -290,7 +424,7 @@ fn hot_thread(
         let names = ServiceNames::new(&cfg.iceoryx2.service_prefix);
         let with_ice = cfg.inputs.contains(&InputConfig::Iceoryx2);
         let ports = DaemonPorts::open(&node, &names, Qos::from(&cfg.iceoryx2), with_ice)?;
-        let reset = ResetInput::open(&node, &cfg.iceoryx2.service_prefix)?;
+        let reset = ResetServer::open(&node, &cfg.iceoryx2.service_prefix)?;
         let mut cans = Vec::new();
         for (index, input) in cfg.inputs.iter().enumerate() {
             if let InputConfig::Can { can, ids } = input {
@@ -321,19 +455,33 @@ fn hot_thread(
             return Err(e);
         }
     };
-    let start_ns = clock.now_ns();
+    let HotStart {
+        clock,
+        start_ns,
+        recorder,
+        restore,
+        persist,
+    } = start;
     let first_episode_id = opts.first_episode_id.unwrap_or(start_ns / 1_000_000);
-    let recorder = RecorderGuard::start(cfg, opts.record, start_ns);
+    let poll_interval = Duration::from_secs_f64(cfg.iceoryx2.poll_interval_ms / 1000.0);
+    let ice_input = cfg
+        .inputs
+        .iter()
+        .position(|i| *i == InputConfig::Iceoryx2)
+        .map_or(0, |i| u32::try_from(i).unwrap_or(u32::MAX));
     let mut hot = Hot {
         engine: Engine::new(cfg, start_ns, first_episode_id),
         clock,
+        engine_clock: EngineClock::new(&clock, poll_interval),
+        ice_input,
         ports: &ports,
         side,
-        recorder: recorder.handle(),
+        persist,
+        recorder,
         shared,
         can_out,
         can_pending: [None; CAN_PENDING],
-        poll_interval: Duration::from_secs_f64(cfg.iceoryx2.poll_interval_ms / 1000.0),
+        poll_interval,
         heartbeat_ns: (cfg.heartbeat_interval_ms * 1e6) as u64,
         next_heartbeat_ns: 0,
         heartbeat_counter: 0,
@@ -343,79 +491,41 @@ fn hot_thread(
             alarms_published: 0,
             heartbeats: 0,
             side_dropped: 0,
+            stalls: 0,
+            receive_errors: 0,
             latency: opts.latency_capacity.map(|cap| HotLatency {
                 alarm_ns: LatencyLog::with_capacity(cap),
                 sample_ns: LatencyLog::with_capacity(cap),
             }),
         },
     };
-    tracing::info!(
-        prefix = %cfg.iceoryx2.service_prefix,
-        sensors = cfg.sensors.len(),
-        vote = %format!("{}oo{}", cfg.vote_k, cfg.vote_n()),
-        eat = cfg.eat.provenance().source.as_str(),
-        config_hash = %format!("{:016x}", cfg.config_hash),
-        "hot path ready"
-    );
+    // Alarms latched before a restart are latched again and published before anything else.
+    hot.engine.restore_latched(start_ns, &restore);
+    drop(restore);
+    hot.flush_actions(start_ns);
     hot.heartbeat(true);
     let _ = ready.send(Ok(()));
-    let poll = hot.poll_interval;
     let busy = cfg.iceoryx2.wait == crate::config::WaitMode::BusyPoll;
-    if busy || !cans.is_empty() {
-        // With CAN inputs the hot thread blocks in the first CAN socket (up to the poll interval),
-        // so CAN frames wake it at once and iceoryx2 inputs are polled at least every interval.
-        while !shared.shutdown.load(Ordering::Relaxed) {
-            if let Err(e) = hot.iteration(&reset, &mut cans, !busy) {
-                hot.final_heartbeat();
-                return Err(e);
-            }
-        }
+    // With CAN inputs the hot thread blocks in the first CAN socket (up to the poll interval), so
+    // CAN frames wake it at once and iceoryx2 inputs are polled at least every interval. Otherwise
+    // it sleeps in `ppoll` on the iceoryx2 listeners (not iceoryx2's WaitSet: that allocates on
+    // every wake-up and returns for good when a wait is interrupted, e.g. by SIGSTOP/SIGCONT).
+    let block_on_can = !busy && !cans.is_empty();
+    let mut waiter = if busy || block_on_can {
+        None
     } else {
-        let waitset = WaitSetBuilder::new()
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()
-            .map_err(|e| IceError {
-                what: "create waitset".into(),
-                detail: format!("{e:?}"),
-            })?;
-        let attach = |l| {
-            waitset.attach_notification(l).map_err(|e| IceError {
-                what: "attach listener".into(),
-                detail: format!("{e:?}"),
-            })
-        };
-        let (accel, train) = ports
-            .inputs
-            .as_ref()
-            .map(|(a, t)| (&a.listener, &t.listener))
-            .unzip();
-        let _g1 = accel.map(attach).transpose()?;
-        let _g2 = train.map(attach).transpose()?;
-        let _g3 = attach(&reset.input.listener)?;
-        let _tick = waitset.attach_interval(poll).map_err(|e| IceError {
-            what: "attach interval".into(),
-            detail: format!("{e:?}"),
-        })?;
-        let mut failure: Option<ServiceError> = None;
-        let run = waitset.wait_and_process(|_id| {
-            if let Err(e) = hot.iteration(&reset, &mut cans, false) {
-                failure = Some(e);
-                return CallbackProgression::Stop;
-            }
-            if shared.shutdown.load(Ordering::Relaxed) {
-                CallbackProgression::Stop
-            } else {
-                CallbackProgression::Continue
-            }
-        });
-        if let Some(e) = failure {
+        Some(Waiter::new(&ports, poll_interval))
+    };
+    // Only a stop request (or a CAN input that ended for good) ends this loop; an iceoryx2 input
+    // or publish failure is counted and published by the engine, never a reason to stop.
+    while !shared.shutdown.load(Ordering::Relaxed) {
+        if let Err(e) = hot.iteration(&reset, &mut cans, block_on_can) {
             hot.final_heartbeat();
             return Err(e);
         }
-        run.map_err(|e| IceError {
-            what: "wait on waitset".into(),
-            detail: format!("{e:?}"),
-        })?;
+        if let Some(w) = &mut waiter {
+            w.wait();
+        }
     }
     hot.final_heartbeat();
     hot.summary.side_dropped = shared.side_dropped.load(Ordering::Relaxed);
@@ -423,25 +533,364 @@ fn hot_thread(
     Ok(hot.summary)
 }
 
-/// The operator-reset input: `<prefix>/reset`, an event service; any notification is a reset.
-#[derive(Debug)]
-struct ResetInput {
-    input: Input<u64>,
+/// Sleeps on the iceoryx2 listeners' file descriptors with `ppoll`, up to the poll interval, with a
+/// fixed array (no allocation). An interrupted wait (EINTR, e.g. after SIGSTOP/SIGCONT) is an
+/// ordinary wake-up.
+struct Waiter {
+    fds: [libc::pollfd; 2],
+    n: usize,
+    timeout: libc::timespec,
+    poll_interval: Duration,
 }
 
-impl ResetInput {
-    fn open(node: &Node<ipc::Service>, prefix: &str) -> Result<ResetInput, IceError> {
-        Ok(ResetInput {
-            input: Input::open(node, &format!("{prefix}/reset"), Qos::default())?,
+impl Waiter {
+    fn new(ports: &DaemonPorts, poll_interval: Duration) -> Waiter {
+        let mut fds = [libc::pollfd {
+            fd: -1,
+            events: 0,
+            revents: 0,
+        }; 2];
+        let mut n = 0;
+        if let Some((accel, train)) = &ports.inputs {
+            for l in [&accel.listener, &train.listener] {
+                // SAFETY: the descriptor stays owned by the listener, which outlives the waiter
+                // (both live until the hot thread ends); it is only polled here.
+                let fd = unsafe { l.file_descriptor().native_handle() };
+                fds[n] = libc::pollfd {
+                    fd,
+                    events: libc::POLLIN,
+                    revents: 0,
+                };
+                n += 1;
+            }
+        }
+        Waiter {
+            fds,
+            n,
+            timeout: libc::timespec {
+                tv_sec: libc::time_t::try_from(poll_interval.as_secs()).unwrap_or(1),
+                tv_nsec: libc::c_long::from(poll_interval.subsec_nanos()),
+            },
+            poll_interval,
+        }
+    }
+
+    fn wait(&mut self) {
+        for f in &mut self.fds {
+            f.revents = 0;
+        }
+        // SAFETY: `fds` holds `n` initialised pollfd entries; the timeout outlives the call.
+        let r = unsafe {
+            libc::ppoll(
+                self.fds.as_mut_ptr(),
+                self.n as libc::nfds_t,
+                &self.timeout,
+                std::ptr::null(),
+            )
+        };
+        if r < 0 && std::io::Error::last_os_error().raw_os_error() != Some(libc::EINTR) {
+            // Not expected; sleep the interval instead of spinning (the inputs are polled anyway).
+            std::thread::sleep(self.poll_interval);
+        }
+    }
+}
+
+/// The engine's clock: the daemon's clock minus the time the daemon itself did not run.
+///
+/// The hot loop measures the gap between the end of one iteration and the start of the next on the
+/// monotonic clock. Normally it is at most the poll interval; a gap far longer (SIGSTOP, a
+/// debugger, a frozen VM or cgroup, heavy preemption) means the daemon did not run while inputs
+/// were buffered. That gap is held back from the engine's time, so the buffered samples are
+/// ingested as if they had arrived on time and no sensor or train looks stale because of the
+/// daemon's own pause. The engine times are the receive times handed to the recorder, so
+/// `replay --offline` replays the same decisions.
+#[derive(Debug)]
+struct EngineClock {
+    /// Total time held back, ns.
+    held_ns: u64,
+    /// Monotonic time of the end of the last iteration.
+    last_mono_ns: u64,
+    /// A gap longer than this is a stall of the daemon.
+    stall_ns: u64,
+    /// The part of a gap that is normal (the wait), ns.
+    normal_ns: u64,
+}
+
+impl EngineClock {
+    fn new(clock: &Clock, poll_interval: Duration) -> EngineClock {
+        let poll_ns = u64::try_from(poll_interval.as_nanos()).unwrap_or(u64::MAX);
+        EngineClock {
+            held_ns: 0,
+            last_mono_ns: clock.mono_ns(),
+            stall_ns: poll_ns.saturating_mul(10).max(STALL_MIN_NS),
+            normal_ns: poll_ns,
+        }
+    }
+
+    /// At the start of an iteration: the length of the stall just detected, if any.
+    fn begin(&mut self, clock: &Clock) -> Option<u64> {
+        let gap = clock.mono_ns().saturating_sub(self.last_mono_ns);
+        if gap > self.stall_ns {
+            let held = gap - self.normal_ns;
+            self.held_ns = self.held_ns.saturating_add(held);
+            Some(gap)
+        } else {
+            None
+        }
+    }
+
+    /// At the end of an iteration.
+    fn end(&mut self, clock: &Clock) {
+        self.last_mono_ns = clock.mono_ns();
+    }
+
+    /// The engine's time, ns since the UNIX epoch.
+    fn now_ns(&self, clock: &Clock) -> TimeNs {
+        clock.now_ns().saturating_sub(self.held_ns)
+    }
+}
+
+/// Below this gap between iterations (or ten poll intervals, if longer) the daemon is taken to
+/// have run normally: 20 ms, a tenth of the shortest default stale time (20 periods at 100 Hz).
+const STALL_MIN_NS: u64 = 20_000_000;
+
+/// The answer to an operator reset (`<prefix>/reset`, iceoryx2 request-response). 32 bytes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("ResetAnswer")]
+pub struct ResetAnswer {
+    /// When the daemon answered, ns since the UNIX epoch.
+    pub t_ns: u64,
+    /// For a refusal: the quiet time still needed by the alarm that needs the longest, s.
+    pub remaining_quiet_s: f64,
+    /// [`RESET_ACCEPTED`] or [`RESET_REFUSED`].
+    pub result: u32,
+    /// Alarms released by this reset.
+    pub released: u32,
+    /// Alarms still latched after it.
+    pub still_latched: u32,
+    /// Zero.
+    pub reserved: u32,
+}
+
+/// The operator reset request (`<prefix>/reset`). 16 bytes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("ResetRequest")]
+pub struct ResetRequest {
+    /// When it was sent, ns since the UNIX epoch.
+    pub t_ns: u64,
+    /// Zero.
+    pub reserved: u64,
+}
+
+/// [`ResetAnswer::result`]: no alarm is latched any more (released now, or none was latched).
+pub const RESET_ACCEPTED: u32 = 0;
+/// [`ResetAnswer::result`]: at least one alarm stays latched (not quiet long enough).
+pub const RESET_REFUSED: u32 = 1;
+
+type ResetService = iceoryx2::service::port_factory::request_response::PortFactory<
+    ipc::Service,
+    ResetRequest,
+    (),
+    ResetAnswer,
+    (),
+>;
+
+/// The operator-reset server: `<prefix>/reset`, request-response; every request is answered.
+struct ResetServer {
+    _service: ResetService,
+    server: iceoryx2::port::server::Server<ipc::Service, ResetRequest, (), ResetAnswer, ()>,
+}
+
+impl std::fmt::Debug for ResetServer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("ResetServer")
+    }
+}
+
+fn reset_service_name(prefix: &str) -> Result<ServiceName, IceError> {
+    let name = format!("{prefix}/reset");
+    ServiceName::new(&name).map_err(|e| IceError {
+        what: format!("use service name {name:?}"),
+        detail: format!("{e:?}"),
+    })
+}
+
+impl ResetServer {
+    fn open(node: &Node<ipc::Service>, prefix: &str) -> Result<ResetServer, IceError> {
+        let name = reset_service_name(prefix)?;
+        let service = node
+            .service_builder(&name)
+            .request_response::<ResetRequest, ResetAnswer>()
+            .max_clients(16)
+            .open_or_create()
+            .map_err(|e| IceError {
+                what: format!("open or create request-response service {prefix}/reset"),
+                detail: format!("{e:?}"),
+            })?;
+        let server = service.server_builder().create().map_err(|e| IceError {
+            what: format!("create reset server on {prefix}/reset"),
+            detail: format!("{e:?}"),
+        })?;
+        Ok(ResetServer {
+            _service: service,
+            server,
         })
     }
 }
 
-/// Sends an operator reset to a running daemon (`railquake reset`).
-pub fn send_reset(prefix: &str) -> Result<(), IceError> {
+/// Why `railquake reset` got no answer.
+#[derive(Debug, thiserror::Error)]
+pub enum ResetError {
+    /// No daemon serves `<prefix>/reset` (or it did not answer in time).
+    #[error("no daemon answered on {service} within {timeout_s} s")]
+    NoDaemon {
+        /// The service name.
+        service: String,
+        /// How long we waited, s.
+        timeout_s: f64,
+    },
+    /// An iceoryx2 failure.
+    #[error(transparent)]
+    Ice(#[from] IceError),
+}
+
+/// Sends an operator reset to a running daemon (`railquake reset`) and waits up to `timeout` for
+/// its answer.
+pub fn send_reset(prefix: &str, timeout: Duration) -> Result<ResetAnswer, ResetError> {
+    let service_name = format!("{prefix}/reset");
+    let no_daemon = || ResetError::NoDaemon {
+        service: service_name.clone(),
+        timeout_s: timeout.as_secs_f64(),
+    };
     let node = ice::node("railquake-reset")?;
-    let out = ice::Output::<u64>::open(&node, &format!("{prefix}/reset"), Qos::default())?;
-    out.send(1)
+    let name = reset_service_name(prefix)?;
+    // `open`, not `open_or_create`: without a daemon there is no service.
+    let Ok(service) = node
+        .service_builder(&name)
+        .request_response::<ResetRequest, ResetAnswer>()
+        .open()
+    else {
+        return Err(no_daemon());
+    };
+    let client = service.client_builder().create().map_err(|e| IceError {
+        what: format!("create reset client on {service_name}"),
+        detail: format!("{e:?}"),
+    })?;
+    let deadline = Instant::now() + timeout;
+    let t_ns = Clock::new().now_ns();
+    let pending = client
+        .send_copy(ResetRequest { t_ns, reserved: 0 })
+        .map_err(|e| IceError {
+            what: format!("send reset request on {service_name}"),
+            detail: format!("{e:?}"),
+        })?;
+    loop {
+        match pending.receive() {
+            Ok(Some(answer)) => return Ok(*answer),
+            Ok(None) => {}
+            Err(e) => {
+                return Err(IceError {
+                    what: format!("receive reset answer on {service_name}"),
+                    detail: format!("{e:?}"),
+                }
+                .into());
+            }
+        }
+        if Instant::now() >= deadline {
+            return Err(no_daemon());
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+/// Alarm changes queued for the persistence thread.
+const PERSIST_QUEUE: usize = 1024;
+
+/// Reads the latched alarms of the previous run. No file: none. An unreadable or invalid file: the
+/// section brake alarm is latched (we cannot know what was latched, so fail-safe), and the file is
+/// kept as `<file>.bad` for inspection.
+fn load_latched(path: &std::path::Path) -> LatchedSet {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return LatchedSet::new(),
+        Err(e) => {
+            tracing::error!(path = %path.display(), error = %e, "latched alarms unreadable: the section brake alarm starts latched");
+            return fail_safe_latched();
+        }
+    };
+    match LatchedSet::from_json(&text) {
+        Ok(set) => {
+            if !set.alarms().is_empty() {
+                tracing::warn!(path = %path.display(), alarms = set.alarms().len(), "alarms latched before the restart are latched again");
+            }
+            set
+        }
+        Err(e) => {
+            let mut bad = path.as_os_str().to_owned();
+            bad.push(".bad");
+            let _ = std::fs::rename(path, &bad);
+            tracing::error!(path = %path.display(), error = %e, "latched alarms invalid (kept as .bad): the section brake alarm starts latched");
+            fail_safe_latched()
+        }
+    }
+}
+
+fn fail_safe_latched() -> LatchedSet {
+    let mut set = LatchedSet::new();
+    set.apply(&Action::Alarm {
+        alarm: crate::types::BrakeAlarm {
+            t_ns: 0,
+            sample_t_ns: 0,
+            episode_id: 0,
+            train_id: crate::types::SECTION_TRAIN_ID,
+            sensor_id: 0,
+            level: 0,
+            state: AlarmState::Raised,
+            pga_gal: 0.0,
+            threshold_gal: 0.0,
+            speed_kmh: 0.0,
+        },
+        cause: AlarmCause::AllSensorsFailed,
+    });
+    set
+}
+
+/// The persistence thread: keeps the set of latched alarms from the alarm changes the hot thread
+/// hands it, and rewrites the file (temporary file, fsync, rename, fsync of the directory) at
+/// every change. Runs until the hot thread drops its sender.
+fn persist_loop(path: &std::path::Path, mut set: LatchedSet, rx: Receiver<Action>) {
+    // Write once at start: the file then says what this run has latched (the restored alarms).
+    if let Err(e) = write_latched(path, &set) {
+        tracing::error!(path = %path.display(), error = %e, "latched alarms not written: a restart would forget them");
+    }
+    while let Ok(a) = rx.recv() {
+        if set.apply(&a)
+            && let Err(e) = write_latched(path, &set)
+        {
+            tracing::error!(path = %path.display(), error = %e, "latched alarms not written: a restart would forget them");
+        }
+    }
+}
+
+fn write_latched(path: &std::path::Path, set: &LatchedSet) -> std::io::Result<()> {
+    use std::io::Write;
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => std::path::PathBuf::from("."),
+    };
+    std::fs::create_dir_all(&dir)?;
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = std::path::PathBuf::from(tmp);
+    {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(set.to_json().as_bytes())?;
+        f.sync_all()?;
+    }
+    std::fs::rename(&tmp, path)?;
+    std::fs::File::open(&dir)?.sync_all()
 }
 
 /// One CAN input of the hot thread.
@@ -492,6 +941,16 @@ impl RecorderGuard {
     }
 }
 
+impl std::fmt::Debug for RecorderGuard {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(if self.0.is_some() {
+            "RecorderGuard(recording)"
+        } else {
+            "RecorderGuard(off)"
+        })
+    }
+}
+
 impl Drop for RecorderGuard {
     fn drop(&mut self) {
         if let Some((h, t)) = self.0.take() {
@@ -511,7 +970,12 @@ impl Drop for RecorderGuard {
 /// The hot thread's state.
 struct Hot<'a> {
     engine: Engine,
+    /// The daemon's clock: wire timestamps (alarm and heartbeat `t_ns`).
     clock: Clock,
+    /// The engine's time: the daemon's clock without its own stalls (every engine input).
+    engine_clock: EngineClock,
+    /// Index of the iceoryx2 input in the config's `[[input]]` list (for its input faults).
+    ice_input: u32,
     ports: &'a DaemonPorts,
     /// The episode recorder's queue (never blocks), if recording.
     recorder: Option<RecorderHandle>,
@@ -519,6 +983,8 @@ struct Hot<'a> {
     can_pending: [Option<crate::types::BrakeAlarm>; CAN_PENDING],
     poll_interval: Duration,
     side: &'a SyncSender<SideEvent>,
+    /// Alarm changes for the persistence thread (never blocks; a full queue is counted).
+    persist: Option<SyncSender<Action>>,
     shared: &'a Shared,
     heartbeat_ns: u64,
     next_heartbeat_ns: u64,
@@ -527,27 +993,58 @@ struct Hot<'a> {
 }
 
 impl Hot<'_> {
+    /// The engine's time now.
+    fn engine_now(&self) -> TimeNs {
+        self.engine_clock.now_ns(&self.clock)
+    }
+
     /// One pass: drain the inputs (blocking up to the poll interval in the first CAN input if
-    /// `block_on_can`), tick, retry CAN writes, heartbeat.
+    /// `block_on_can`), answer resets, tick, retry CAN writes, heartbeat. Only a CAN input that
+    /// ended for good is an error; iceoryx2 receive failures are counted input faults.
     fn iteration(
         &mut self,
-        reset: &ResetInput,
+        reset: &ResetServer,
         cans: &mut [CanPort],
         block_on_can: bool,
     ) -> Result<(), ServiceError> {
+        if let Some(gap_ns) = self.engine_clock.begin(&self.clock) {
+            self.summary.stalls += 1;
+            self.to_side(SideEvent::Hot(HotEvent::Stall { gap_ns }));
+        }
         if let Some((accel, train)) = &self.ports.inputs {
             accel.drain_events();
             train.drain_events();
-            while let Some(r) = train.receive()? {
-                let rx = self.clock.now_ns();
-                self.summary.train_reports += 1;
-                let report = r.into();
-                self.engine.handle_train(rx, &report);
-                self.flush_actions(rx);
-                self.record(RecordMsg::Train { rx_ns: rx, report });
+            loop {
+                match train.subscriber.receive() {
+                    Ok(Some(r)) => {
+                        let rx = self.engine_now();
+                        self.summary.train_reports += 1;
+                        let report = (*r).into();
+                        drop(r);
+                        self.engine.handle_train(rx, &report);
+                        self.flush_actions(rx);
+                        self.record(RecordMsg::Train { rx_ns: rx, report });
+                    }
+                    Ok(None) => break,
+                    Err(error) => {
+                        self.receive_fault("train", error);
+                        break;
+                    }
+                }
             }
-            while let Some(s) = accel.receive()? {
-                self.on_sample(s.into());
+            loop {
+                match accel.subscriber.receive() {
+                    Ok(Some(s)) => {
+                        let sample = (*s).into();
+                        drop(s);
+                        self.on_sample(sample);
+                    }
+                    Ok(None) => break,
+                    Err(error) => {
+                        self.receive_fault("accel", error);
+                        break;
+                    }
+                }
             }
         }
         for (i, port) in cans.iter_mut().enumerate() {
@@ -558,19 +1055,12 @@ impl Hot<'_> {
             };
             let CanPort { input, index, seq } = port;
             let index = *index;
+            // A CAN input that ended for good (not a transient error: those are input events)
+            // ends the hot thread with that error: a non-zero exit, and systemd restarts us.
             input.poll(timeout, &mut |ev| self.on_input_event(index, seq, ev))?;
         }
-        reset.input.drain_events();
-        let mut resets = 0;
-        while reset.input.receive()?.is_some() {
-            resets += 1;
-        }
-        let now = self.clock.now_ns();
-        if resets > 0 {
-            tracing::info!(resets, "operator reset received");
-            self.engine.handle_reset(now);
-            self.record(RecordMsg::Reset { rx_ns: now });
-        }
+        self.answer_resets(reset);
+        let now = self.engine_now();
         self.engine.handle_tick(now);
         self.flush_actions(now);
         self.retry_can();
@@ -578,12 +1068,67 @@ impl Hot<'_> {
         self.shared
             .alive_mono_ns
             .store(self.clock.mono_ns(), Ordering::Relaxed);
+        self.engine_clock.end(&self.clock);
         Ok(())
+    }
+
+    /// A failed iceoryx2 receive: an input fault of the iceoryx2 input, published and counted; the
+    /// rest of that subscriber's queue is read on the next iteration.
+    fn receive_fault(&mut self, service: &'static str, error: iceoryx2::port::ReceiveError) {
+        self.summary.receive_errors += 1;
+        let now = self.engine_now();
+        self.engine
+            .handle_input_fault(now, self.ice_input, InputFault::BadFrame);
+        self.flush_actions(now);
+        self.record(RecordMsg::InputFault {
+            rx_ns: now,
+            input: self.ice_input,
+            fault: InputFault::BadFrame,
+        });
+        self.to_side(SideEvent::Hot(HotEvent::ReceiveError { service, error }));
+    }
+
+    /// Answers every pending operator reset: accepted (nothing stays latched) or refused with the
+    /// quiet time still needed.
+    fn answer_resets(&mut self, reset: &ResetServer) {
+        loop {
+            let request = match reset.server.receive() {
+                Ok(Some(r)) => r,
+                Ok(None) => return,
+                Err(error) => {
+                    self.to_side(SideEvent::Hot(HotEvent::ReceiveError {
+                        service: "reset",
+                        error,
+                    }));
+                    return;
+                }
+            };
+            let now = self.engine_now();
+            let before = self.engine.latched_count();
+            self.engine.handle_reset(now);
+            self.record(RecordMsg::Reset { rx_ns: now });
+            let after = self.engine.latched_count();
+            let answer = ResetAnswer {
+                t_ns: self.clock.now_ns(),
+                remaining_quiet_s: self.engine.remaining_quiet_s(now),
+                result: if after == 0 {
+                    RESET_ACCEPTED
+                } else {
+                    RESET_REFUSED
+                },
+                released: before.saturating_sub(after),
+                still_latched: after,
+                reserved: 0,
+            };
+            self.flush_actions(now);
+            let answered = request.send_copy(answer).is_ok();
+            self.to_side(SideEvent::Hot(HotEvent::Reset { answer, answered }));
+        }
     }
 
     fn on_sample(&mut self, s: crate::types::AccelSample) {
         let rx_mono = self.clock.mono_ns();
-        let rx = self.clock.now_ns();
+        let rx = self.engine_now();
         self.summary.samples += 1;
         let outcome = self.engine.handle_sample(rx, &s);
         let published = self.flush_actions(rx);
@@ -602,7 +1147,7 @@ impl Hot<'_> {
     }
 
     fn on_input_event(&mut self, input: u32, seq: &mut SeqWidener, ev: InputEvent) {
-        let now = self.clock.now_ns();
+        let now = self.engine_now();
         let fault = match ev {
             InputEvent::Accel(mut s) => {
                 s.seq = seq.widen(s.sensor_id, s.seq);
@@ -693,6 +1238,11 @@ impl Hot<'_> {
     }
 
     fn to_side(&self, ev: SideEvent) {
+        if let (SideEvent::Action(a @ Action::Alarm { .. }), Some(p)) = (&ev, &self.persist)
+            && let Err(TrySendError::Full(_)) = p.try_send(*a)
+        {
+            self.shared.persist_dropped.fetch_add(1, Ordering::Relaxed);
+        }
         if let Err(TrySendError::Full(_)) = self.side.try_send(ev) {
             self.shared.side_dropped.fetch_add(1, Ordering::Relaxed);
         }
@@ -737,27 +1287,217 @@ impl Hot<'_> {
     }
 }
 
-/// The side thread: logs what the engine decided. Runs until the hot thread drops its sender.
+/// The side thread: logs what the engine and the hot thread did. Runs until the hot thread drops
+/// its sender.
 ///
 /// It polls its queue every 2 ms instead of parking in `recv`: a parked receiver makes every
 /// `try_send` on the hot thread pay a futex wake-up (measured: alarm path p50 0.3 µs → 12 µs).
-fn side_loop(rx: Receiver<SideEvent>) {
-    let mut health_logged: u64 = 0;
+fn side_loop(rx: Receiver<SideEvent>, interval: Duration) {
+    let mut limiter = LogLimiter::new(interval);
     loop {
         match rx.try_recv() {
-            Ok(SideEvent::Action(a)) => log_action(&a, &mut health_logged),
+            Ok(SideEvent::Action(a)) => log_action(&a, &mut limiter, Instant::now()),
             Ok(SideEvent::Status(s)) => {
                 tracing::trace!(mode = ?s.mode, healthy = s.healthy_sensors, alarms = s.active_alarms, "heartbeat");
             }
+            Ok(SideEvent::Hot(ev)) => log_hot(&ev, &mut limiter, Instant::now()),
             Err(std::sync::mpsc::TryRecvError::Empty) => {
+                limiter.flush(Instant::now(), log_repeated);
                 std::thread::sleep(Duration::from_millis(2))
             }
-            Err(std::sync::mpsc::TryRecvError::Disconnected) => return,
+            Err(std::sync::mpsc::TryRecvError::Disconnected) => {
+                limiter.flush_all(log_repeated);
+                return;
+            }
         }
     }
 }
 
-fn log_action(a: &Action, health_logged: &mut u64) {
+/// What a rate-limited line is about: a class (health, warning, receive error), the sensor or
+/// train or input it concerns, and its kind.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LogKey {
+    /// `health`, `warning`, `receive`.
+    pub class: &'static str,
+    /// Sensor id, train id or input index.
+    pub id: u32,
+    /// The kind, by its name.
+    pub kind: &'static str,
+}
+
+#[derive(Debug)]
+struct LimitEntry {
+    key: LogKey,
+    since: Instant,
+    suppressed: u64,
+}
+
+/// Rate limit of repeated log lines: the first line of a key is written at once, the following
+/// ones within the interval are only counted, and when the interval ends one line gives the count.
+/// At most [`LogLimiter::MAX_KEYS`] keys are tracked; beyond that (many unknown sensor ids) all
+/// other keys of a class share one entry with id `u32::MAX` and kind `other`.
+#[derive(Debug)]
+pub struct LogLimiter {
+    interval: Duration,
+    entries: Vec<LimitEntry>,
+}
+
+impl LogLimiter {
+    /// Keys tracked one by one.
+    pub const MAX_KEYS: usize = 256;
+
+    /// A limiter with this interval.
+    pub fn new(interval: Duration) -> LogLimiter {
+        LogLimiter {
+            interval,
+            entries: Vec::new(),
+        }
+    }
+
+    /// Whether a line for `key` at `now` is to be written (else it is counted).
+    pub fn admit(&mut self, key: LogKey, now: Instant) -> bool {
+        let known = self.entries.iter().any(|e| e.key == key);
+        let key = if known || self.entries.len() < Self::MAX_KEYS {
+            key
+        } else {
+            LogKey {
+                id: u32::MAX,
+                kind: "other",
+                ..key
+            }
+        };
+        match self.entries.iter_mut().find(|e| e.key == key) {
+            Some(e) => {
+                e.suppressed += 1;
+                false
+            }
+            None => {
+                self.entries.push(LimitEntry {
+                    key,
+                    since: now,
+                    suppressed: 0,
+                });
+                true
+            }
+        }
+    }
+
+    /// Reports (through `out`) the keys whose interval ended with lines folded, and forgets every
+    /// key whose interval ended, so that its next line is written at once.
+    pub fn flush(&mut self, now: Instant, mut out: impl FnMut(LogKey, u64, Duration)) {
+        let interval = self.interval;
+        self.entries.retain(|e| {
+            let elapsed = now.saturating_duration_since(e.since);
+            if elapsed < interval {
+                return true;
+            }
+            if e.suppressed > 0 {
+                out(e.key, e.suppressed, elapsed);
+            }
+            false
+        });
+    }
+
+    /// Reports every key with folded lines (at exit).
+    pub fn flush_all(&mut self, mut out: impl FnMut(LogKey, u64, Duration)) {
+        let now = Instant::now();
+        for e in self.entries.drain(..) {
+            if e.suppressed > 0 {
+                out(e.key, e.suppressed, now.saturating_duration_since(e.since));
+            }
+        }
+    }
+}
+
+fn log_repeated(key: LogKey, count: u64, over: Duration) {
+    tracing::warn!(
+        class = key.class,
+        id = key.id,
+        kind = key.kind,
+        count,
+        over_s = over.as_secs_f64(),
+        "repeated lines folded"
+    );
+}
+
+fn log_hot(ev: &HotEvent, limiter: &mut LogLimiter, now: Instant) {
+    match *ev {
+        HotEvent::Stall { gap_ns } => tracing::warn!(
+            gap_ms = gap_ns as f64 / 1e6,
+            "the daemon did not run (stopped or frozen): this gap is not counted against sensors or trains"
+        ),
+        HotEvent::ReceiveError { service, error } => {
+            let key = LogKey {
+                class: "receive",
+                id: 0,
+                kind: service,
+            };
+            if limiter.admit(key, now) {
+                tracing::warn!(
+                    service,
+                    ?error,
+                    "iceoryx2 receive failed: counted as an input fault"
+                );
+            }
+        }
+        HotEvent::Reset { answer, answered } => {
+            if answer.result == RESET_ACCEPTED {
+                tracing::info!(
+                    released = answer.released,
+                    answered,
+                    "operator reset accepted"
+                );
+            } else {
+                tracing::warn!(
+                    released = answer.released,
+                    still_latched = answer.still_latched,
+                    remaining_quiet_s = answer.remaining_quiet_s,
+                    answered,
+                    "operator reset refused: not quiet long enough"
+                );
+            }
+        }
+    }
+}
+
+fn health_kind_name(k: HealthKind) -> &'static str {
+    match k {
+        HealthKind::UnknownSensor => "unknown_sensor",
+        HealthKind::NotFinite => "not_finite",
+        HealthKind::Absurd => "absurd",
+        HealthKind::Gap => "gap",
+        HealthKind::DuplicateSeq => "duplicate_seq",
+        HealthKind::OutOfOrderSeq => "out_of_order_seq",
+        HealthKind::OutOfOrderTime => "out_of_order_time",
+        HealthKind::TimeJump => "time_jump",
+        HealthKind::Saturated => "saturated",
+        HealthKind::ClockUnsynced => "clock_unsynced",
+        HealthKind::SelfTestFailed => "self_test_failed",
+        HealthKind::Resync => "resync",
+        // Kinds added later share a key until they get their own name here.
+        #[allow(unreachable_patterns)]
+        _ => "other",
+    }
+}
+
+fn warning_kind_name(k: WarningKind) -> &'static str {
+    match k {
+        WarningKind::SpeedAboveTable => "speed_above_table",
+        WarningKind::AbsurdSpeed => "absurd_speed",
+        WarningKind::TooManyTrains => "too_many_trains",
+        WarningKind::ActionQueueGrew => "action_queue_grew",
+        WarningKind::BadFrame => "bad_frame",
+        WarningKind::BusError => "bus_error",
+        WarningKind::BusOff => "bus_off",
+        WarningKind::InputOverflow => "input_overflow",
+        WarningKind::LinkDown => "link_down",
+        WarningKind::LinkUp => "link_up",
+        #[allow(unreachable_patterns)]
+        _ => "other",
+    }
+}
+
+fn log_action(a: &Action, limiter: &mut LogLimiter, now: Instant) {
     match *a {
         Action::Alarm { alarm, cause } => match alarm.state {
             AlarmState::Raised => tracing::warn!(
@@ -794,10 +1534,13 @@ fn log_action(a: &Action, health_logged: &mut u64) {
             value,
             ..
         } => {
-            // Rejections can come at the sample rate: log the first ones, then every 1000th.
-            *health_logged += 1;
-            let quiet = *health_logged > 100 && !health_logged.is_multiple_of(1000);
-            if !quiet {
+            // Rejections can come at the sample rate: one line per sensor and kind per interval.
+            let key = LogKey {
+                class: "health",
+                id: sensor_id,
+                kind: health_kind_name(kind),
+            };
+            if limiter.admit(key, now) {
                 match kind {
                     HealthKind::Gap => tracing::info!(sensor_id, missing = value, "sequence gap"),
                     _ => tracing::warn!(sensor_id, ?kind, value, "sensor health event"),
@@ -839,7 +1582,14 @@ fn log_action(a: &Action, health_logged: &mut u64) {
             value,
             ..
         } => {
-            tracing::warn!(?kind, train_id, value, "warning");
+            let key = LogKey {
+                class: "warning",
+                id: train_id,
+                kind: warning_kind_name(kind),
+            };
+            if limiter.admit(key, now) {
+                tracing::warn!(?kind, train_id, value, "warning");
+            }
         }
         Action::ResetRefused {
             train_id,
@@ -866,24 +1616,29 @@ pub fn run(cfg: Config) -> Result<HotSummary, ServiceError> {
         .map_err(ServiceError::Runtime)?;
     let opts = StartOptions {
         record: true,
+        persist: true,
         ..StartOptions::default()
     };
     let mut daemon = Daemon::start(cfg, opts)?;
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
     let watchdog = sd_notify::watchdog_enabled();
-    rt.block_on(async {
+    let stop = rt.block_on(async {
         let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+            .map_err(ServiceError::Runtime)?;
+        let mut int = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())
             .map_err(ServiceError::Runtime)?;
         let period = watchdog.map_or(Duration::from_millis(500), |d| d / 2);
         let mut tick = tokio::time::interval(period);
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        // Only SIGTERM and SIGINT stop the daemon; anything else that ends the hot thread is a
+        // failure (a non-zero exit, so that systemd restarts it).
         loop {
             tokio::select! {
-                _ = tokio::signal::ctrl_c() => { tracing::info!("SIGINT: stopping"); break; }
-                _ = term.recv() => { tracing::info!("SIGTERM: stopping"); break; }
+                _ = int.recv() => { tracing::info!("SIGINT: stopping"); return Ok(true); }
+                _ = term.recv() => { tracing::info!("SIGTERM: stopping"); return Ok(true); }
                 _ = tick.tick() => {
                     if !daemon.is_running() {
-                        break;
+                        return Ok(false);
                     }
                     // Ping systemd only while the hot loop turns; a stuck loop gets us restarted.
                     if watchdog.is_some() && daemon.hot_loop_age() < period * 2 {
@@ -892,9 +1647,23 @@ pub fn run(cfg: Config) -> Result<HotSummary, ServiceError> {
                 }
             }
         }
-        Ok::<(), ServiceError>(())
-    })?;
+    });
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
     daemon.request_shutdown();
-    daemon.join()
+    let summary = daemon.join();
+    match stop {
+        Ok(true) => summary,
+        Ok(false) => {
+            let detail = match &summary {
+                Ok(_) => "ended without a stop request".to_string(),
+                Err(e) => e.to_string(),
+            };
+            tracing::error!(%detail, "the hot thread ended: the daemon stops with an error");
+            Err(summary.err().unwrap_or(ServiceError::Thread {
+                name: "rq-hot",
+                detail,
+            }))
+        }
+        Err(e) => Err(e),
+    }
 }

@@ -15,6 +15,7 @@
 //! [`Engine::poll_action`] after each call.
 
 mod filter;
+pub mod persist;
 mod sensor;
 
 use std::collections::VecDeque;
