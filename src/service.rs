@@ -650,6 +650,9 @@ impl EngineClock {
     }
 }
 
+/// A stall at least this long is logged as a warning (shorter ones at debug level), ms.
+const STALL_WARN_MS: f64 = 100.0;
+
 /// Below this gap between iterations (or ten poll intervals, if longer) the daemon is taken to
 /// have run normally: 20 ms, a tenth of the shortest default stale time (20 periods at 100 Hz).
 const STALL_MIN_NS: u64 = 20_000_000;
@@ -1422,10 +1425,22 @@ fn log_repeated(key: LogKey, count: u64, over: Duration) {
 
 fn log_hot(ev: &HotEvent, limiter: &mut LogLimiter, now: Instant) {
     match *ev {
-        HotEvent::Stall { gap_ns } => tracing::warn!(
-            gap_ms = gap_ns as f64 / 1e6,
-            "the daemon did not run (stopped or frozen): this gap is not counted against sensors or trains"
-        ),
+        HotEvent::Stall { gap_ns } => {
+            // Preemption of some 20-100 ms is common on a loaded machine; longer is worth a
+            // warning (SIGSTOP, a debugger, a frozen VM or cgroup).
+            let gap_ms = gap_ns as f64 / 1e6;
+            if gap_ms >= STALL_WARN_MS {
+                tracing::warn!(
+                    gap_ms,
+                    "the daemon did not run (stopped or frozen): this gap is not counted against sensors or trains"
+                );
+            } else {
+                tracing::debug!(
+                    gap_ms,
+                    "the daemon did not run: gap held back from the engine's clock"
+                );
+            }
+        }
         HotEvent::ReceiveError { service, error } => {
             let key = LogKey {
                 class: "receive",

@@ -134,13 +134,31 @@ fn daemon_process_serves_a_client_process_and_stops_on_sigterm() {
             .any(|a| a.level == 0 && a.state == 1 && a.train_id == 42),
         "{alarms:?}"
     );
-    // Heartbeats keep coming at least once a second.
-    std::thread::sleep(Duration::from_millis(1100));
-    let mut beats = 0;
-    while client.status.receive().unwrap().is_some() {
-        beats += 1;
+    // Heartbeats keep coming at least once a second. A raised alarm makes the next heartbeat
+    // immediate: drop everything up to now, then take three periodic ones. By the daemon's own
+    // stamps they are one interval (1 s) apart, not sooner (an event) and not much later, and
+    // none is missing (consecutive counters).
+    while client.status.receive().unwrap().is_some() {}
+    let mut beats: Vec<Status> = Vec::new();
+    let t0 = Instant::now();
+    while beats.len() < 3 {
+        client.status.wait(Duration::from_millis(50));
+        while let Some(s) = client.status.receive().unwrap() {
+            beats.push(s);
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "heartbeats stopped: {beats:?}"
+        );
     }
-    assert!(beats >= 1);
+    for w in beats.windows(2) {
+        let dt_s = (w[1].t_ns - w[0].t_ns) as f64 / 1e9;
+        assert_eq!(w[1].counter, w[0].counter.wrapping_add(1), "{beats:?}");
+        assert!(
+            (1.0..1.5).contains(&dt_s),
+            "heartbeat spacing {dt_s} s: {beats:?}"
+        );
+    }
     // SIGTERM: the last heartbeat says "stopping" (mode 3) and the exit status is 0.
     unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
     let status = child.wait().unwrap();

@@ -38,10 +38,11 @@ fn crash_child_entry_point() {
     run(&cfg, T0, 8.0, Some(250.0), &[quake], &mut |m| {
         handle.send(m)
     });
-    // Wait until everything written is also flushed, then say how much and wait to be killed.
+    // Say how much is flushed and wait to be killed. Ready only once the alarm is on disk (read back from the part file, as the parent will):
+    // counters alone said "all flushed" while the alarm was still in the recorder's queue.
     loop {
         let s = handle.stats();
-        if s.written_msgs > 0 && s.flushed_msgs == s.written_msgs && s.open_episode.is_some() {
+        if s.flushed_msgs > 0 && s.open_episode.is_some() && alarm_on_disk(&dir) {
             std::fs::write(dir.join("ready.tmp"), s.flushed_msgs.to_string()).unwrap();
             std::fs::rename(dir.join("ready.tmp"), dir.join("ready")).unwrap();
             break;
@@ -51,6 +52,17 @@ fn crash_child_entry_point() {
     loop {
         std::thread::sleep(Duration::from_secs(1));
     }
+}
+
+/// Whether the episode part file in `dir` holds an `/alarm` message on disk.
+fn alarm_on_disk(dir: &Path) -> bool {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return false;
+    };
+    entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.to_str().is_some_and(|s| s.ends_with(".mcap.part")))
+        .any(|p| read_episode(&p).is_ok_and(|ep| ep.messages.iter().any(|m| &*m.topic == "/alarm")))
 }
 
 fn venv_python() -> PathBuf {
@@ -126,7 +138,14 @@ fn kill_9_mid_episode_leaves_a_readable_part_that_recovery_finishes() {
     let ep = read_episode(&part).unwrap();
     assert!(!ep.complete);
     assert!(ep.stopped_by.is_some());
-    assert_eq!(ep.messages.len(), flushed);
+    // Everything flushed before the kill is readable (the recorder may have flushed more since).
+    assert!(
+        ep.messages.len() >= flushed,
+        "{} < {flushed}",
+        ep.messages.len()
+    );
+    // What was on disk at the kill is what recovery must keep.
+    let flushed = ep.messages.len();
     assert!(ep.messages.iter().any(|m| &*m.topic == "/alarm"));
     assert_eq!(ep.meta("railquake", "software_version"), Some("crash-test"));
     let mut text = Vec::new();
