@@ -139,7 +139,7 @@ impl Streamer {
                     std::thread::sleep(d);
                 }
                 let t_ns = clock.now_ns();
-                if i % 10 == 0 {
+                if i.is_multiple_of(10) {
                     client
                         .train
                         .send(TrainReport {

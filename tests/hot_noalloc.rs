@@ -91,7 +91,7 @@ fn stream(client: &Client, seq0: u32, n: u32, amp_gal: f32, alarms: &mut Vec<Bra
     let clock = Clock::new();
     for i in seq0..seq0 + n {
         let t_ns = clock.now_ns();
-        if i % 10 == 0 {
+        if i.is_multiple_of(10) {
             client
                 .train
                 .send(TrainReport {
