@@ -597,23 +597,26 @@ impl Waiter {
 
 /// The engine's clock: the daemon's clock minus the time the daemon itself did not run.
 ///
-/// The hot loop measures the gap between the end of one iteration and the start of the next on the
-/// monotonic clock. Normally it is at most the poll interval; a gap far longer (SIGSTOP, a
-/// debugger, a frozen VM or cgroup, heavy preemption) means the daemon did not run while inputs
-/// were buffered. That gap is held back from the engine's time, so the buffered samples are
-/// ingested as if they had arrived on time and no sensor or train looks stale because of the
+/// The hot thread reads it for every engine input and at least once per iteration, so two
+/// consecutive reads are normally at most a poll interval apart (the wait) plus the work between
+/// them. A gap far longer (SIGSTOP, a debugger, a frozen VM or cgroup, heavy preemption) means the
+/// daemon did not run while inputs were buffered, wherever the pause fell (in the wait or in the
+/// middle of an iteration). That gap is held back from the engine's time, so the buffered samples
+/// are ingested as if they had arrived on time and no sensor or train looks stale because of the
 /// daemon's own pause. The engine times are the receive times handed to the recorder, so
 /// `replay --offline` replays the same decisions.
 #[derive(Debug)]
 struct EngineClock {
     /// Total time held back, ns.
     held_ns: u64,
-    /// Monotonic time of the end of the last iteration.
+    /// Monotonic time of the last read.
     last_mono_ns: u64,
     /// A gap longer than this is a stall of the daemon.
     stall_ns: u64,
     /// The part of a gap that is normal (the wait), ns.
     normal_ns: u64,
+    /// The longest stall detected since the last [`EngineClock::take_stall`].
+    pending_stall_ns: Option<u64>,
 }
 
 impl EngineClock {
@@ -624,29 +627,28 @@ impl EngineClock {
             last_mono_ns: clock.mono_ns(),
             stall_ns: poll_ns.saturating_mul(10).max(STALL_MIN_NS),
             normal_ns: poll_ns,
+            pending_stall_ns: None,
         }
     }
 
-    /// At the start of an iteration: the length of the stall just detected, if any.
-    fn begin(&mut self, clock: &Clock) -> Option<u64> {
-        let gap = clock.mono_ns().saturating_sub(self.last_mono_ns);
+    /// The engine's time, ns since the UNIX epoch; holds back a stall since the last read.
+    fn now_ns(&mut self, clock: &Clock) -> TimeNs {
+        let mono = clock.mono_ns();
+        let gap = mono.saturating_sub(self.last_mono_ns);
         if gap > self.stall_ns {
-            let held = gap - self.normal_ns;
-            self.held_ns = self.held_ns.saturating_add(held);
-            Some(gap)
-        } else {
-            None
+            self.held_ns = self.held_ns.saturating_add(gap - self.normal_ns);
+            self.pending_stall_ns = Some(self.pending_stall_ns.map_or(gap, |g| g.max(gap)));
         }
+        self.last_mono_ns = mono;
+        clock
+            .base_ns
+            .saturating_add(mono)
+            .saturating_sub(self.held_ns)
     }
 
-    /// At the end of an iteration.
-    fn end(&mut self, clock: &Clock) {
-        self.last_mono_ns = clock.mono_ns();
-    }
-
-    /// The engine's time, ns since the UNIX epoch.
-    fn now_ns(&self, clock: &Clock) -> TimeNs {
-        clock.now_ns().saturating_sub(self.held_ns)
+    /// The stall detected since the last call, if any.
+    fn take_stall(&mut self) -> Option<u64> {
+        self.pending_stall_ns.take()
     }
 }
 
@@ -997,7 +999,7 @@ struct Hot<'a> {
 
 impl Hot<'_> {
     /// The engine's time now.
-    fn engine_now(&self) -> TimeNs {
+    fn engine_now(&mut self) -> TimeNs {
         self.engine_clock.now_ns(&self.clock)
     }
 
@@ -1010,10 +1012,8 @@ impl Hot<'_> {
         cans: &mut [CanPort],
         block_on_can: bool,
     ) -> Result<(), ServiceError> {
-        if let Some(gap_ns) = self.engine_clock.begin(&self.clock) {
-            self.summary.stalls += 1;
-            self.to_side(SideEvent::Hot(HotEvent::Stall { gap_ns }));
-        }
+        // A stall in the wait shows here, one in the middle of the last iteration showed there.
+        self.engine_now();
         if let Some((accel, train)) = &self.ports.inputs {
             accel.drain_events();
             train.drain_events();
@@ -1071,7 +1071,12 @@ impl Hot<'_> {
         self.shared
             .alive_mono_ns
             .store(self.clock.mono_ns(), Ordering::Relaxed);
-        self.engine_clock.end(&self.clock);
+        if let Some(gap_ns) = self.engine_clock.take_stall() {
+            self.summary.stalls += 1;
+            self.to_side(SideEvent::Hot(HotEvent::Stall { gap_ns }));
+        }
+        // The last read before the wait.
+        self.engine_now();
         Ok(())
     }
 
