@@ -353,7 +353,9 @@ fn a_latched_alarm_survives_kill_9_and_a_restart() {
 
 /// Issue 10, item 9: a publisher killed with SIGKILL in the middle of its stream, and one that
 /// opens the accel service with another payload type, neither end the daemon: it goes on and
-/// alarms a shake from a good publisher.
+/// alarms a shake from a good publisher. (Neither makes iceoryx2 0.10's `receive` fail today: the
+/// mistyped open is refused on the publisher's side. A receive error, if one comes, is an input
+/// fault in `Hot::receive_fault`, and the hot loop has no other way out than a stop request.)
 #[test]
 fn a_killed_or_mistyped_publisher_does_not_end_the_daemon() {
     let mut d = DaemonProc::spawn("badpub", &[], Stdio::null());
