@@ -1687,3 +1687,44 @@ pub fn run(cfg: Config) -> Result<HotSummary, ServiceError> {
         Err(e) => Err(e),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn key(id: u32) -> LogKey {
+        LogKey {
+            class: "health",
+            id,
+            kind: "not_finite",
+        }
+    }
+
+    #[test]
+    fn limiter_writes_one_line_per_key_and_interval_then_the_count() {
+        let t0 = Instant::now();
+        let mut l = LogLimiter::new(Duration::from_secs(10));
+        // 200 events a second for one second: one line, 199 folded.
+        let written = (0..200)
+            .filter(|i| l.admit(key(1), t0 + Duration::from_millis(5 * i)))
+            .count();
+        assert_eq!(written, 1);
+        let mut folded = Vec::new();
+        l.flush(t0 + Duration::from_secs(5), |k, n, _| folded.push((k, n)));
+        assert!(folded.is_empty(), "the interval has not ended");
+        l.flush(t0 + Duration::from_secs(10), |k, n, _| folded.push((k, n)));
+        assert_eq!(folded, vec![(key(1), 199)]);
+        // The next event after the interval is written at once again.
+        assert!(l.admit(key(1), t0 + Duration::from_secs(11)));
+    }
+
+    #[test]
+    fn limiter_memory_is_bounded_for_many_unknown_ids() {
+        let t0 = Instant::now();
+        let mut l = LogLimiter::new(Duration::from_secs(10));
+        let written = (0..10_000u32).filter(|&id| l.admit(key(id), t0)).count();
+        // One line per tracked key, one for all the others together.
+        assert_eq!(written, LogLimiter::MAX_KEYS + 1);
+        assert_eq!(l.entries.len(), LogLimiter::MAX_KEYS + 1);
+    }
+}
