@@ -38,6 +38,7 @@
 //! train until its drop time; with no such slot the section alarm covers the new train.
 
 mod filter;
+pub mod persist;
 mod sensor;
 
 use std::collections::VecDeque;
