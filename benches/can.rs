@@ -65,7 +65,7 @@ fn bench_codec(c: &mut Criterion) {
     g.bench_function("encode_alarm", |b| {
         b.iter(|| {
             (0..BATCH)
-                .map(|_| codec.encode_alarm(black_box(&alarm)).data[6])
+                .map(|_| codec.encode_alarm(black_box(&alarm), 0).data[7])
                 .fold(0u8, u8::wrapping_add)
         })
     });

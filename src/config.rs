@@ -260,6 +260,18 @@ pub mod raw {
     #[serde(deny_unknown_fields)]
     pub struct StatusCfg {
         pub heartbeat_interval_ms: f64,
+        #[serde(default = "default_alarm_repeat_ms")]
+        pub alarm_repeat_ms: f64,
+        #[serde(default = "default_alarm_linger_ms")]
+        pub alarm_linger_ms: f64,
+    }
+
+    fn default_alarm_repeat_ms() -> f64 {
+        100.0
+    }
+
+    fn default_alarm_linger_ms() -> f64 {
+        1000.0
     }
 }
 
@@ -487,6 +499,10 @@ pub struct Config {
     pub iceoryx2: Iceoryx2Config,
     /// Heartbeat period, ms.
     pub heartbeat_interval_ms: f64,
+    /// Period of the cyclic alarm state telegram while any alarm is raised, ms.
+    pub alarm_repeat_ms: f64,
+    /// How long a cleared alarm's state is still repeated, ms.
+    pub alarm_linger_ms: f64,
     /// Input adapters, in file order (their index identifies them in health reports).
     pub inputs: Vec<InputConfig>,
     /// CAN output, if configured.
@@ -617,6 +633,8 @@ impl Config {
             "record": self.record,
             "iceoryx2": self.iceoryx2,
             "heartbeat_interval_ms": self.heartbeat_interval_ms,
+            "alarm_repeat_ms": self.alarm_repeat_ms,
+            "alarm_linger_ms": self.alarm_linger_ms,
             "inputs": self.inputs,
             "can_output": self.can_output,
         })
@@ -1241,6 +1259,22 @@ impl Validator<'_> {
             1000.0,
             "ms (at least once a second)",
         )?;
+        let alarm_repeat_ms = self.range(
+            &[Key("status"), Key("alarm_repeat_ms")],
+            raw.status.alarm_repeat_ms,
+            10.0,
+            false,
+            1000.0,
+            "ms",
+        )?;
+        let alarm_linger_ms = self.range(
+            &[Key("status"), Key("alarm_linger_ms")],
+            raw.status.alarm_linger_ms,
+            alarm_repeat_ms,
+            false,
+            60_000.0,
+            "ms (at least one repetition)",
+        )?;
 
         let mut inputs = Vec::new();
         if raw.input.is_empty() || raw.input.len() > 64 {
@@ -1324,6 +1358,8 @@ impl Validator<'_> {
             record,
             iceoryx2,
             heartbeat_interval_ms,
+            alarm_repeat_ms,
+            alarm_linger_ms,
             inputs,
             can_output,
         })

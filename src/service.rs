@@ -16,10 +16,11 @@ use iceoryx2::prelude::*;
 
 use crate::alarm::{Action, AlarmCause, Engine, HealthKind, InputFault};
 use crate::config::{Config, InputConfig};
-use crate::io::can::{CanCodec, CanInput, CanIoError, CanOutput, SeqWidener};
+use crate::io::can::{AlarmQueue, CanCodec, CanInput, CanIoError, CanOutput, SeqWidener};
 use crate::io::ice::{self, DaemonPorts, IceError, Input, Qos, ServiceNames};
 use crate::io::input::{InputEvent, InputSource};
 use crate::io::payload;
+use crate::io::telegram::AlarmTable;
 use crate::record::{RecordMsg, Recorder, RecorderHandle, RecorderSettings, RecorderThread};
 use crate::types::{AlarmState, TimeNs};
 
@@ -87,7 +88,7 @@ impl Default for Clock {
     }
 }
 
-/// The numeric cause code carried in `BrakeAlarm.reserved` on the wire.
+/// The numeric cause code carried in `BrakeAlarm.cause` on the wire.
 pub fn cause_code(c: AlarmCause) -> u32 {
     match c {
         AlarmCause::Exceedance => 0,
@@ -332,7 +333,14 @@ fn hot_thread(
         recorder: recorder.handle(),
         shared,
         can_out,
-        can_pending: [None; CAN_PENDING],
+        can_queue: AlarmQueue::new(alarm_capacity(cfg)),
+        can_refusing: false,
+        alarm_table: AlarmTable::new(
+            alarm_capacity(cfg),
+            (cfg.alarm_repeat_ms * 1e6) as u64,
+            (cfg.alarm_linger_ms * 1e6) as u64,
+        ),
+        alarm_seq: 0,
         poll_interval: Duration::from_secs_f64(cfg.iceoryx2.poll_interval_ms / 1000.0),
         heartbeat_ns: (cfg.heartbeat_interval_ms * 1e6) as u64,
         next_heartbeat_ns: 0,
@@ -453,8 +461,11 @@ struct CanPort {
     seq: SeqWidener,
 }
 
-/// Alarm frames that could not be written to CAN yet (retried every iteration).
-const CAN_PENDING: usize = 64;
+/// How many distinct (train, level) alarms the engine can hold: every train slot and the section,
+/// at the brake level and each extra level. Sizes the telegram table and the CAN queue.
+fn alarm_capacity(cfg: &Config) -> usize {
+    (cfg.alarm.max_trains as usize + 1) * (cfg.alarm.levels.len() + 1)
+}
 
 /// The episode recorder of a running daemon: recovers leftovers and starts the recorder thread;
 /// on drop (every way out of the hot thread) asks it to finish its files and waits for it.
@@ -516,7 +527,14 @@ struct Hot<'a> {
     /// The episode recorder's queue (never blocks), if recording.
     recorder: Option<RecorderHandle>,
     can_out: Option<CanOutput>,
-    can_pending: [Option<crate::types::BrakeAlarm>; CAN_PENDING],
+    /// Alarm changes CAN refused, latest state per alarm, written in order before anything else.
+    can_queue: AlarmQueue,
+    /// CAN is refusing alarm frames (logged once per outage, not per attempt).
+    can_refusing: bool,
+    /// The current state of every alarm, repeated as the cyclic alarm telegram.
+    alarm_table: AlarmTable,
+    /// Sequence number of the last telegram on `<prefix>/alarm`.
+    alarm_seq: u32,
     poll_interval: Duration,
     side: &'a SyncSender<SideEvent>,
     shared: &'a Shared,
@@ -636,16 +654,87 @@ impl Hot<'_> {
         });
     }
 
-    /// Retries alarm frames that CAN refused earlier (full queue, link down), oldest first.
+    /// Retries alarm frames that CAN refused earlier (full queue, link down), oldest change first,
+    /// each alarm's latest state only.
     fn retry_can(&mut self) {
         let Some(out) = &mut self.can_out else { return };
-        for slot in &mut self.can_pending {
-            if let Some(alarm) = slot {
-                if out.send_alarm(alarm).is_err() {
-                    return;
-                }
-                *slot = None;
+        if self.can_queue.is_empty() {
+            return;
+        }
+        let ok = self
+            .can_queue
+            .flush(&mut |a: &crate::types::BrakeAlarm| out.send_alarm(a))
+            .is_ok();
+        self.note_can(ok);
+    }
+
+    /// Logs the start and the end of a CAN refusal, not every refused attempt.
+    fn note_can(&mut self, ok: bool) {
+        if ok != self.can_refusing {
+            return;
+        }
+        self.can_refusing = !ok;
+        let stats = self.can_out.as_ref().map(CanOutput::stats);
+        if ok {
+            tracing::info!(?stats, "CAN takes alarm frames again");
+        } else {
+            tracing::error!(
+                waiting = self.can_queue.len(),
+                lost = self.can_queue.lost(),
+                ?stats,
+                "alarm frames not written to CAN; retrying with backoff"
+            );
+        }
+    }
+
+    /// Publishes one alarm telegram on `<prefix>/alarm`: the next sequence number, the active
+    /// count, the CRC. Returns whether it was sent.
+    fn publish_telegram(
+        &mut self,
+        alarm: &crate::types::BrakeAlarm,
+        cause: u32,
+        kind: u32,
+    ) -> bool {
+        let mut wire = payload::BrakeAlarm::from_alarm(alarm, cause);
+        wire.t_ns = self.clock.now_ns();
+        wire.seq = self.alarm_seq.wrapping_add(1);
+        wire.kind = kind;
+        wire.active_alarms = self.alarm_table.active();
+        match self.ports.alarm.send(wire.seal()) {
+            Ok(()) => {
+                self.alarm_seq = wire.seq;
+                true
             }
+            Err(e) => {
+                tracing::error!(error = %e, train_id = alarm.train_id, kind, "ALARM TELEGRAM NOT PUBLISHED");
+                false
+            }
+        }
+    }
+
+    /// The cyclic alarm state telegram: when due, every alarm of the table (raised, or cleared
+    /// within the linger time) once on iceoryx2 and once on CAN (unless CAN still has changes
+    /// waiting: those go first, and carry the same latest states).
+    fn cyclic_telegram(&mut self) {
+        let now = self.clock.now_ns();
+        if !self.alarm_table.cycle_due(now) {
+            return;
+        }
+        for i in 0..self.alarm_table.entries().len() {
+            let e = self.alarm_table.entries()[i];
+            self.publish_telegram(&e.alarm, e.cause, payload::ALARM_KIND_CYCLIC);
+        }
+        if let Some(out) = &mut self.can_out
+            && self.can_queue.is_empty()
+        {
+            let mut ok = true;
+            for e in self.alarm_table.entries() {
+                if out.send_alarm(&e.alarm).is_err() {
+                    ok = false;
+                    break;
+                }
+            }
+            self.note_can(ok);
         }
     }
 
@@ -656,23 +745,21 @@ impl Hot<'_> {
         while let Some(mut action) = self.engine.poll_action() {
             if let Action::Alarm { alarm, cause } = &mut action {
                 alarm.t_ns = self.clock.now_ns();
-                let wire = payload::BrakeAlarm::from_alarm(alarm, cause_code(*cause));
-                if let Err(e) = self.ports.alarm.send(wire) {
-                    // The alarm could not be published: make it loud; the heartbeat stays the
-                    // downstream's safety net.
-                    tracing::error!(error = %e, train_id = alarm.train_id, "ALARM NOT PUBLISHED");
-                } else {
+                let code = cause_code(*cause);
+                self.alarm_table.apply(alarm, code, alarm.t_ns);
+                if self.publish_telegram(alarm, code, payload::ALARM_KIND_CHANGE) {
                     self.summary.alarms_published += 1;
                     published = true;
                 }
-                if let Some(out) = &mut self.can_out
-                    && let Err(e) = out.send_alarm(alarm)
-                {
-                    tracing::error!(error = %e, train_id = alarm.train_id, "alarm frame not written to CAN; retrying");
-                    match self.can_pending.iter_mut().find(|p| p.is_none()) {
-                        Some(slot) => *slot = Some(*alarm),
-                        None => tracing::error!("CAN retry queue full: alarm frame lost on CAN"),
-                    }
+                if let Some(out) = &mut self.can_out {
+                    // Behind any change still waiting, never ahead of it (issue 10 item 1).
+                    let ok = self
+                        .can_queue
+                        .submit(*alarm, &mut |a: &crate::types::BrakeAlarm| {
+                            out.send_alarm(a)
+                        })
+                        .is_ok();
+                    self.note_can(ok);
                 }
                 if alarm.state == AlarmState::Raised {
                     // A raised alarm makes the next heartbeat immediate.
@@ -699,6 +786,7 @@ impl Hot<'_> {
     }
 
     fn heartbeat(&mut self, force: bool) {
+        self.cyclic_telegram();
         let now = self.clock.now_ns();
         if !force && now < self.next_heartbeat_ns {
             return;
@@ -706,7 +794,8 @@ impl Hot<'_> {
         self.next_heartbeat_ns = now + self.heartbeat_ns;
         let status = self.engine.status(now);
         self.heartbeat_counter = self.heartbeat_counter.wrapping_add(1);
-        let wire = payload::Status::from_status(&status, self.heartbeat_counter);
+        let mut wire = payload::Status::from_status(&status, self.heartbeat_counter);
+        wire.alarm_seq = self.alarm_seq;
         if let Err(e) = self.ports.status.send(wire) {
             tracing::error!(error = %e, "heartbeat not published");
         } else {
@@ -727,6 +816,7 @@ impl Hot<'_> {
         self.heartbeat_counter = self.heartbeat_counter.wrapping_add(1);
         let mut wire = payload::Status::from_status(&status, self.heartbeat_counter);
         wire.mode = payload::MODE_STOPPING;
+        wire.alarm_seq = self.alarm_seq;
         if self.ports.status.send(wire).is_ok() {
             self.summary.heartbeats += 1;
         }

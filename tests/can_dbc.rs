@@ -250,13 +250,15 @@ fn alarm_and_heartbeat_frames_read_alike_through_dbc_and_codec() {
         threshold_gal: 36.0,
         speed_kmh: 350.0,
     };
-    let f = codec().encode_alarm(&alarm);
+    let f = codec().encode_alarm(&alarm, 200);
     let msg = message(&dbc, f.id);
+    let crc = railquake::io::telegram::can_crc(f.id, &f.data);
     for (name, want) in [
         ("TrainId", 1234.0),
         ("Level", 1.0),
         ("State", 1.0),
-        ("Pga", 98.1),
+        ("Counter", 200.0),
+        ("Crc", f64::from(crc)),
     ] {
         let got = dbc_get(msg, name, &f.data);
         assert!(
@@ -269,13 +271,17 @@ fn alarm_and_heartbeat_frames_read_alike_through_dbc_and_codec() {
         ("TrainId", 0.0),
         ("Level", 0.0),
         ("State", 0.0),
-        ("Pga", 6553.5),
+        ("Counter", 255.0),
     ] {
         dbc_put(msg, name, v, &mut data);
     }
+    let crc = railquake::io::telegram::can_crc(f.id, &data);
+    dbc_put(msg, "Crc", f64::from(crc), &mut data);
     let a = AlarmFrame::decode(f.id, &data).unwrap();
-    assert_eq!((a.train_id, a.level, a.state), (0, 0, 0));
-    assert!((a.pga_gal - 6553.5).abs() < 1e-3);
+    assert_eq!(
+        (a.train_id, a.level, a.state, a.counter, a.crc_ok),
+        (0, 0, 0, 255, true)
+    );
 
     let status = Status {
         t_ns: 0,
@@ -324,4 +330,15 @@ fn the_dbc_documents_states_modes_and_the_heartbeat_period() {
     }
     let cycle = dbc.message_attribute(MessageId::Standard(0x081), "GenMsgCycleTime");
     assert_eq!(format!("{cycle:?}"), "Some(Uint(1000))", "heartbeat period");
+    let cycle = dbc.message_attribute(MessageId::Standard(0x080), "GenMsgCycleTime");
+    assert_eq!(
+        format!("{cycle:?}"),
+        "Some(Uint(100))",
+        "alarm telegram period (config default status.alarm_repeat_ms)"
+    );
+    assert!(
+        format!("{:?}", dbc.version).contains("ABI v2"),
+        "{:?}",
+        dbc.version
+    );
 }

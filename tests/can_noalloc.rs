@@ -57,7 +57,7 @@ fn decode_and_encode_allocate_nothing() {
         for (id, data) in frames {
             ok += usize::from(codec.decode(id, data, i).is_ok());
         }
-        let a = codec.encode_alarm(&alarm);
+        let a = codec.encode_alarm(&alarm, i as u8);
         let h = codec.encode_heartbeat(&status, i as u8);
         ok += usize::from(a.data[0] == 7) + usize::from(h.data[0] == 0);
     }

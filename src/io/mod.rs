@@ -7,3 +7,4 @@ pub mod can;
 pub mod ice;
 pub mod input;
 pub mod payload;
+pub mod telegram;

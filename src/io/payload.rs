@@ -1,5 +1,6 @@
-//! The iceoryx2 payloads of ABI v1 (DESIGN.md §4): `#[repr(C)]`, fixed size, with the exact type
-//! names that C, C++ and Python publishers use.
+//! The iceoryx2 payloads (DESIGN.md §4): `#[repr(C)]`, fixed size, with the exact type names that
+//! C, C++ and Python publishers use. ABI v1, except `BrakeAlarm`, which is v2 (the alarm state
+//! telegram: sequence number, kind, active-alarm count and CRC-32; see [`crate::io::telegram`]).
 //!
 //! **Stability:** field order, types and type names are the wire contract. Changing any of them is
 //! an ABI break (a new ABI version), never a refactoring.
@@ -44,14 +45,17 @@ pub struct TrainReport {
     pub reserved: u32,
 }
 
-/// A brake-alarm change (`railquake/alarm`). 56 bytes.
+/// A brake-alarm telegram (`railquake/alarm`), ABI v2. 72 bytes. Sent on every raise and clear
+/// (`kind` [`ALARM_KIND_CHANGE`]) and, while any alarm is raised or was cleared within the linger
+/// time, as a cyclic repetition of each alarm's current state (`kind` [`ALARM_KIND_CYCLIC`]). The
+/// first 56 bytes are v1's, with `reserved` renamed `cause`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("BrakeAlarm")]
 pub struct BrakeAlarm {
-    /// When the alarm was published, ns since the UNIX epoch.
+    /// When this telegram was published, ns since the UNIX epoch.
     pub t_ns: u64,
-    /// Timestamp of the sample that caused it.
+    /// Timestamp of the sample that caused the alarm's last change.
     pub sample_t_ns: u64,
     /// Episode id.
     pub episode_id: u64,
@@ -71,8 +75,22 @@ pub struct BrakeAlarm {
     pub speed_kmh: f32,
     /// Cause: 0 exceedance, 1 inherited from the section alarm, 2 all sensors failed, 3 released,
     /// 4 train left the zone.
-    pub reserved: u32,
+    pub cause: u32,
+    /// Telegram sequence number: +1 per telegram on this service (changes and repetitions alike),
+    /// wraps at 2³².
+    pub seq: u32,
+    /// [`ALARM_KIND_CHANGE`] or [`ALARM_KIND_CYCLIC`].
+    pub kind: u32,
+    /// Alarms raised (all trains and levels) when this telegram was sent.
+    pub active_alarms: u32,
+    /// CRC-32/ISO-HDLC (zlib's `crc32`) of bytes 0..68 of this struct as laid out in memory.
+    pub crc32: u32,
 }
+
+/// `BrakeAlarm.kind` of the telegram sent when an alarm is raised or cleared.
+pub const ALARM_KIND_CHANGE: u32 = 0;
+/// `BrakeAlarm.kind` of the cyclic repetition of an alarm's current state.
+pub const ALARM_KIND_CYCLIC: u32 = 1;
 
 /// The heartbeat (`railquake/status`), at least once a second. 96 bytes.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
@@ -111,8 +129,9 @@ pub struct Status {
     pub eat_cache_key: u64,
     /// Where the EAT table came from: 0 paper (Eq. 4.1), 1 table (config), 2 simulate.
     pub eat_source: u32,
-    /// Zero.
-    pub reserved: u32,
+    /// Sequence number of the last `railquake/alarm` telegram published before this heartbeat (0
+    /// before the first): a receiver whose last telegram is older has missed some.
+    pub alarm_seq: u32,
 }
 
 /// Mode value of the last heartbeat sent on shutdown.
@@ -168,7 +187,7 @@ impl From<types::TrainReport> for TrainReport {
 }
 
 impl BrakeAlarm {
-    /// The wire form of an engine alarm, with its cause code.
+    /// The wire form of an engine alarm, with its cause code, not yet sealed (see [`Self::seal`]).
     pub fn from_alarm(a: &types::BrakeAlarm, cause_code: u32) -> BrakeAlarm {
         BrakeAlarm {
             t_ns: a.t_ns,
@@ -181,8 +200,49 @@ impl BrakeAlarm {
             pga_gal: a.pga_gal,
             threshold_gal: a.threshold_gal,
             speed_kmh: a.speed_kmh,
-            reserved: cause_code,
+            cause: cause_code,
+            seq: 0,
+            kind: ALARM_KIND_CHANGE,
+            active_alarms: 0,
+            crc32: 0,
         }
+    }
+
+    /// The bytes the CRC covers: every field before `crc32`, little-endian, in field order (the
+    /// same bytes as the struct's memory on the little-endian machines the ABI is defined for).
+    pub fn crc_bytes(&self) -> [u8; 68] {
+        let mut b = [0u8; 68];
+        b[0..8].copy_from_slice(&self.t_ns.to_le_bytes());
+        b[8..16].copy_from_slice(&self.sample_t_ns.to_le_bytes());
+        b[16..24].copy_from_slice(&self.episode_id.to_le_bytes());
+        let words = [
+            self.train_id,
+            self.sensor_id,
+            self.level,
+            self.state,
+            self.pga_gal.to_bits(),
+            self.threshold_gal.to_bits(),
+            self.speed_kmh.to_bits(),
+            self.cause,
+            self.seq,
+            self.kind,
+            self.active_alarms,
+        ];
+        for (i, w) in words.iter().enumerate() {
+            b[24 + 4 * i..28 + 4 * i].copy_from_slice(&w.to_le_bytes());
+        }
+        b
+    }
+
+    /// Fills in the CRC (call last, after every other field is set).
+    pub fn seal(mut self) -> BrakeAlarm {
+        self.crc32 = crate::io::telegram::ICE_CRC.checksum(&self.crc_bytes());
+        self
+    }
+
+    /// True if the CRC matches the content.
+    pub fn crc_ok(&self) -> bool {
+        crate::io::telegram::ICE_CRC.checksum(&self.crc_bytes()) == self.crc32
     }
 
     /// Back to the plain type (state values other than 1 read as cleared).
@@ -207,7 +267,7 @@ impl BrakeAlarm {
 }
 
 impl Status {
-    /// The wire form of an engine status.
+    /// The wire form of an engine status; `alarm_seq` is 0 (the publisher fills it in).
     pub fn from_status(s: &types::Status, counter: u32) -> Status {
         Status {
             t_ns: s.t_ns,
@@ -230,7 +290,7 @@ impl Status {
             input_faults: s.input_faults,
             eat_cache_key: s.eat_cache_key,
             eat_source: s.eat_source,
-            reserved: 0,
+            alarm_seq: 0,
         }
     }
 }
@@ -242,7 +302,7 @@ mod tests {
 
     /// The layouts third-party publishers rely on (README, "Payload layouts").
     #[test]
-    fn abi_v1_layouts() {
+    fn abi_layouts() {
         assert_eq!(
             (size_of::<AccelSample>(), align_of::<AccelSample>()),
             (32, 8)
@@ -256,15 +316,60 @@ mod tests {
         assert_eq!(offset_of!(TrainReport, train_id), 16);
         assert_eq!(offset_of!(TrainReport, speed_kmh), 20);
         assert_eq!(offset_of!(TrainReport, flags), 24);
-        assert_eq!(size_of::<BrakeAlarm>(), 56);
+        assert_eq!((size_of::<BrakeAlarm>(), align_of::<BrakeAlarm>()), (72, 8));
         assert_eq!(offset_of!(BrakeAlarm, train_id), 24);
         assert_eq!(offset_of!(BrakeAlarm, pga_gal), 40);
-        assert_eq!(offset_of!(BrakeAlarm, reserved), 52);
+        assert_eq!(offset_of!(BrakeAlarm, cause), 52);
+        assert_eq!(offset_of!(BrakeAlarm, seq), 56);
+        assert_eq!(offset_of!(BrakeAlarm, kind), 60);
+        assert_eq!(offset_of!(BrakeAlarm, active_alarms), 64);
+        assert_eq!(offset_of!(BrakeAlarm, crc32), 68);
+        assert_eq!(offset_of!(Status, alarm_seq), 92);
         assert_eq!(size_of::<Status>(), 96);
         assert_eq!(offset_of!(Status, eat_cache_key), 80);
         assert_eq!(offset_of!(Status, eat_source), 88);
         assert_eq!(offset_of!(Status, mode), 40);
         assert_eq!(offset_of!(Status, counter), 68);
         assert_eq!(offset_of!(Status, input_faults), 72);
+    }
+
+    /// The CRC covers the struct's memory image (what a C or Python receiver hashes), and any
+    /// flipped bit of it is caught.
+    #[test]
+    fn alarm_crc_is_crc32_of_the_memory_image() {
+        let a = BrakeAlarm {
+            t_ns: 1_700_000_000_000_000_000,
+            sample_t_ns: 1_699_999_999_999_000_000,
+            episode_id: 17,
+            train_id: 7,
+            sensor_id: 1,
+            level: 0,
+            state: 1,
+            pga_gal: 39.3,
+            threshold_gal: 36.0,
+            speed_kmh: 350.0,
+            cause: 0,
+            seq: 12345,
+            kind: ALARM_KIND_CYCLIC,
+            active_alarms: 2,
+            crc32: 0,
+        }
+        .seal();
+        // SAFETY: BrakeAlarm is repr(C) plain data without padding (72 = 3·8 + 12·4).
+        let image: [u8; 72] = unsafe { std::mem::transmute(a) };
+        assert_eq!(image[..68], a.crc_bytes());
+        // CRC-32/ISO-HDLC check value (the catalogue's "123456789" → 0xCBF43926).
+        assert_eq!(
+            crate::io::telegram::ICE_CRC.checksum(b"123456789"),
+            0xCBF4_3926
+        );
+        assert!(a.crc_ok());
+        for bit in 0..68 * 8 {
+            let mut bytes = image;
+            bytes[bit / 8] ^= 1 << (bit % 8);
+            // SAFETY: as above; every bit pattern is a valid BrakeAlarm.
+            let b: BrakeAlarm = unsafe { std::mem::transmute(bytes) };
+            assert!(!b.crc_ok(), "bit {bit} flipped unnoticed");
+        }
     }
 }

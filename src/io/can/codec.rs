@@ -1,5 +1,6 @@
-//! The CAN frame codec of DESIGN.md §4 (ABI v1): classic 8-byte frames, 11-bit IDs, little-endian
-//! signals. Pure translation between frame bytes and the plain types, no I/O, no allocation after
+//! The CAN frame codec of DESIGN.md §4: classic 8-byte frames, 11-bit IDs, little-endian signals.
+//! ABI v2: the brake alarm frame is the alarm state telegram (train, level, state, rolling counter,
+//! CRC-8; see [`crate::io::telegram`]); the other frames are v1's. Pure translation between frame bytes and the plain types, no I/O, no allocation after
 //! [`CanCodec::new`]. `deploy/railquake.dbc` describes the same layout; `tests/can_dbc.rs` checks the
 //! signal tables of [`layout`] against it, and the codec reads and writes every signal through those
 //! tables, so the file and the code cannot drift apart.
@@ -161,10 +162,20 @@ pub mod layout {
     pub const ALARM_LEVEL: Signal = sig("Level", 32, 8, false, 1.0, "");
     /// 1 raised, 0 cleared.
     pub const ALARM_STATE: Signal = sig("State", 40, 8, false, 1.0, "");
-    /// Voted PGA at the decision, 0.1 Gal per count.
-    pub const ALARM_PGA: Signal = sig("Pga", 48, 16, false, 0.1, "Gal");
+    /// Rolling counter, +1 per brake alarm frame (changes and repetitions alike), wraps 255 to 0.
+    /// ABI v2; v1 had the low byte of the PGA here.
+    pub const ALARM_COUNTER: Signal = sig("Counter", 48, 8, false, 1.0, "");
+    /// CRC-8/AUTOSAR of the frame ID (2 bytes, little-endian) and bytes 0..7. ABI v2; v1 had the
+    /// high byte of the PGA here.
+    pub const ALARM_CRC: Signal = sig("Crc", 56, 8, false, 1.0, "");
     /// All signals of the brake alarm frame.
-    pub const ALARM: &[Signal] = &[ALARM_TRAIN_ID, ALARM_LEVEL, ALARM_STATE, ALARM_PGA];
+    pub const ALARM: &[Signal] = &[
+        ALARM_TRAIN_ID,
+        ALARM_LEVEL,
+        ALARM_STATE,
+        ALARM_COUNTER,
+        ALARM_CRC,
+    ];
 
     /// Operating mode: 0 normal, 1 degraded, 2 failed, 3 stopping (last heartbeat of a clean stop).
     pub const HB_MODE: Signal = sig("Mode", 0, 8, false, 1.0, "");
@@ -379,8 +390,8 @@ pub enum Decoded {
     },
 }
 
-/// The content of a brake alarm frame, for receivers and tests.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// The content of a brake alarm frame (the alarm state telegram), for receivers and tests.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct AlarmFrame {
     /// Train concerned, 0 for the section alarm.
     pub train_id: u32,
@@ -388,8 +399,12 @@ pub struct AlarmFrame {
     pub level: u8,
     /// 1 raised, 0 cleared (other values are invalid, kept as received).
     pub state: u8,
-    /// PGA, Gal (0.1 Gal resolution, saturated at 6553.5).
-    pub pga_gal: f32,
+    /// Rolling counter.
+    pub counter: u8,
+    /// The CRC as received.
+    pub crc: u8,
+    /// Whether `crc` matches the frame's ID and content: a receiver drops the frame otherwise.
+    pub crc_ok: bool,
 }
 
 /// The content of a heartbeat frame, for receivers and tests.
@@ -683,9 +698,9 @@ impl CanCodec {
         })
     }
 
-    /// Encodes a brake alarm. Never fails: the level saturates at 255 and the PGA at 6553.5 Gal, and a
-    /// NaN PGA is sent as the maximum (an alarm must go out, and must not look small).
-    pub fn encode_alarm(&self, alarm: &BrakeAlarm) -> RawFrame {
+    /// Encodes a brake alarm telegram with the caller's rolling counter and the CRC. Never fails:
+    /// the level saturates at 255 (the PGA is not on CAN since ABI v2; iceoryx2 carries it).
+    pub fn encode_alarm(&self, alarm: &BrakeAlarm, counter: u8) -> RawFrame {
         let mut word = 0u64;
         layout::ALARM_TRAIN_ID.put(&mut word, i64::from(alarm.train_id));
         layout::ALARM_LEVEL.put(&mut word, i64::from(alarm.level));
@@ -694,15 +709,12 @@ impl CanCodec {
             AlarmState::Cleared => 0,
         };
         layout::ALARM_STATE.put(&mut word, state);
-        let pga_raw = if alarm.pga_gal.is_nan() {
-            layout::ALARM_PGA.raw_max()
-        } else {
-            layout::ALARM_PGA.raw_of(f64::from(alarm.pga_gal))
-        };
-        layout::ALARM_PGA.put(&mut word, pga_raw);
+        layout::ALARM_COUNTER.put(&mut word, i64::from(counter));
+        let mut data = word.to_le_bytes();
+        data[7] = crate::io::telegram::can_crc(self.ids.brake_alarm_id, &data);
         RawFrame {
             id: self.ids.brake_alarm_id,
-            data: word.to_le_bytes(),
+            data,
         }
     }
 
@@ -747,14 +759,17 @@ fn output_word(id: u16, data: &[u8]) -> Result<u64, DecodeError> {
 }
 
 impl AlarmFrame {
-    /// Reads a brake alarm frame's payload (`id` only names the frame in errors).
+    /// Reads a brake alarm frame's payload received on `id` (the ID is part of the CRC).
     pub fn decode(id: u16, data: &[u8]) -> Result<Self, DecodeError> {
         let word = output_word(id, data)?;
+        let crc = layout::ALARM_CRC.get(word) as u8;
         Ok(Self {
             train_id: layout::ALARM_TRAIN_ID.get(word) as u32,
             level: layout::ALARM_LEVEL.get(word) as u8,
             state: layout::ALARM_STATE.get(word) as u8,
-            pga_gal: layout::ALARM_PGA.physical(layout::ALARM_PGA.get(word)) as f32,
+            counter: layout::ALARM_COUNTER.get(word) as u8,
+            crc,
+            crc_ok: crate::io::telegram::can_crc(id, data) == crc,
         })
     }
 }
@@ -869,24 +884,38 @@ mod tests {
             threshold_gal: 36.0,
             speed_kmh: 350.0,
         };
-        let f = codec().encode_alarm(&a);
+        let f = codec().encode_alarm(&a, 0x2A);
+        let crc = crate::io::telegram::CAN_CRC.checksum(&[0x80, 0x00, 17, 0, 0, 0, 0, 1, 0x2A]);
         assert_eq!(
             f,
             RawFrame {
                 id: 0x080,
-                data: [17, 0, 0, 0, 0, 1, 0x6C, 0x01]
+                data: [17, 0, 0, 0, 0, 1, 0x2A, crc]
             }
         );
         let back = AlarmFrame::decode(f.id, &f.data).unwrap();
-        assert_eq!((back.train_id, back.level, back.state), (17, 0, 1));
-        assert!((back.pga_gal - 36.4).abs() < 1e-4);
-        let nan = codec().encode_alarm(&BrakeAlarm {
-            pga_gal: f32::NAN,
-            level: 999,
-            ..a
-        });
-        assert_eq!(nan.data[4], 255);
-        assert_eq!(nan.data[6..8], [0xFF, 0xFF]);
+        assert_eq!(
+            back,
+            AlarmFrame {
+                train_id: 17,
+                level: 0,
+                state: 1,
+                counter: 0x2A,
+                crc,
+                crc_ok: true
+            }
+        );
+        // The ID is part of the check: the same bytes under another ID are rejected.
+        assert!(!AlarmFrame::decode(0x082, &f.data).unwrap().crc_ok);
+        let big = codec().encode_alarm(
+            &BrakeAlarm {
+                pga_gal: f32::NAN,
+                level: 999,
+                ..a
+            },
+            0,
+        );
+        assert_eq!(big.data[4], 255);
 
         let st = Status {
             t_ns: 0,

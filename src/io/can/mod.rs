@@ -3,6 +3,7 @@
 //! brake alarms and the heartbeat ([`socket`]).
 pub mod candump;
 pub mod codec;
+pub mod pending;
 pub mod socket;
 
 pub use candump::{CandumpError, CandumpFrame, format_candump_line, parse_candump_line};
@@ -10,7 +11,8 @@ pub use codec::{
     AlarmFrame, BusError, CanCodec, CanIdMap, CanIdMapError, DecodeError, Decoded, EncodeError,
     HeartbeatFrame, RawFrame, SensorNode,
 };
-pub use socket::{CanInput, CanInputConfig, CanIoError, CanOutput};
+pub use pending::AlarmQueue;
+pub use socket::{CanInput, CanInputConfig, CanIoError, CanOutput, CanOutputStats};
 
 /// Widens the 8-bit sequence numbers of CAN acceleration frames into the engine's 32-bit sequence
 /// space, per sensor, so that 255 → 0 is the next sample and not an out-of-order one. A jump of

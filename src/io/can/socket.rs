@@ -1,6 +1,7 @@
 //! Blocking SocketCAN adapters for the hot-path thread: [`CanInput`] reads samples and train reports
 //! with kernel receive timestamps and turns error frames, receive-queue drops and link loss into
-//! health events (reconnecting with backoff); [`CanOutput`] writes brake alarms and the heartbeat.
+//! health events (reconnecting with backoff); [`CanOutput`] writes brake alarms and the heartbeat,
+//! keeping its socket and backing off when the bus refuses.
 //!
 //! The sockets come from the `socketcan` crate; receiving uses our own `recvmsg` so that one call
 //! returns the frame, its `SO_TIMESTAMPNS` time and the `SO_RXQ_OVFL` drop counter, without allocation.
@@ -69,7 +70,7 @@ pub enum CanIoError {
         #[source]
         source: io::Error,
     },
-    /// A frame could not be written; the socket is reopened on the next write.
+    /// A frame could not be written (the socket is kept; see [`CanOutput::send`]).
     #[error("cannot write CAN frame 0x{id:03X} to {iface}: {source}")]
     Write {
         /// Interface name.
@@ -79,6 +80,12 @@ pub enum CanIoError {
         /// What the OS said (`ENOBUFS`: transmit queue full; `ENETDOWN`: link down).
         #[source]
         source: io::Error,
+    },
+    /// Not attempted: the output is backing off after a refused write.
+    #[error("CAN frame 0x{id:03X} not written: backing off after a refused write")]
+    BackingOff {
+        /// The frame's ID.
+        id: u16,
     },
 }
 
@@ -321,14 +328,45 @@ impl InputSource for CanInput {
     }
 }
 
+/// What a [`CanOutput`] has done, for the status log and for tests.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CanOutputStats {
+    /// Sockets opened (1 while nothing went wrong; a write error never reopens the socket, only a
+    /// socket that is gone for good: interface removed).
+    pub opens: u64,
+    /// Frames written.
+    pub frames_written: u64,
+    /// Writes the kernel refused (each is one `write` syscall).
+    pub write_errors: u64,
+    /// Of those, `ENOBUFS` (transmit queue full).
+    pub no_buffer: u64,
+    /// Of those, `ENETDOWN` (link down).
+    pub link_down: u64,
+    /// Writes not attempted because the output was backing off after an error.
+    pub backoff_skips: u64,
+}
+
+/// First wait after a refused write; it doubles per refusal up to [`WRITE_BACKOFF_MAX`].
+const WRITE_BACKOFF_MIN: Duration = Duration::from_millis(1);
+/// Longest wait between write attempts: bounds the delay of an alarm after the link comes back
+/// (and the attempts to 50 a second while it is down).
+const WRITE_BACKOFF_MAX: Duration = Duration::from_millis(20);
+
 /// A SocketCAN writer for brake alarms and the heartbeat. Non-blocking: a full transmit queue is an
-/// error the caller sees at once, never a stall of the hot path.
+/// error the caller sees at once, never a stall of the hot path. After a refused write it keeps its
+/// socket and backs off (1 ms doubling to 20 ms): writes before the next attempt time fail at once
+/// without a syscall ([`CanIoError::BackingOff`]). Everything is counted ([`CanOutputStats`]).
 #[derive(Debug)]
 pub struct CanOutput {
     iface: String,
     codec: CanCodec,
     sock: Option<CanSocket>,
     heartbeat_counter: u8,
+    alarm_counter: u8,
+    /// No write before this (after a refusal).
+    retry_at: Option<Instant>,
+    backoff: Duration,
+    stats: CanOutputStats,
 }
 
 impl CanOutput {
@@ -340,13 +378,33 @@ impl CanOutput {
             codec,
             sock: Some(sock),
             heartbeat_counter: 0,
+            alarm_counter: 0,
+            retry_at: None,
+            backoff: WRITE_BACKOFF_MIN,
+            stats: CanOutputStats {
+                opens: 1,
+                ..CanOutputStats::default()
+            },
         })
     }
 
-    /// Writes the brake alarm frame.
+    /// What it has done so far.
+    pub fn stats(&self) -> CanOutputStats {
+        self.stats
+    }
+
+    /// The rolling counter the next brake alarm frame will carry.
+    pub fn alarm_counter(&self) -> u8 {
+        self.alarm_counter
+    }
+
+    /// Writes a brake alarm telegram (a change or a repetition) with the next rolling counter value;
+    /// the counter advances only when the frame was written, so gaps on the bus are real losses.
     pub fn send_alarm(&mut self, alarm: &BrakeAlarm) -> Result<(), CanIoError> {
-        let frame = self.codec.encode_alarm(alarm);
-        self.send(frame)
+        let frame = self.codec.encode_alarm(alarm, self.alarm_counter);
+        self.send(frame)?;
+        self.alarm_counter = self.alarm_counter.wrapping_add(1);
+        Ok(())
     }
 
     /// Writes the heartbeat frame with the next rolling counter value. Call once a second.
@@ -365,17 +423,22 @@ impl CanOutput {
         self.send(frame)
     }
 
-    /// Writes any railquake frame (used by `replay` for acceleration and train frames). After an error
-    /// the socket is dropped and reopened by the next call, so a link that came back is used again.
+    /// Writes any railquake frame (used by `replay` for acceleration and train frames). A refused
+    /// write keeps the socket (a link that comes back is used again as it is) and starts the
+    /// backoff; only a socket whose interface is gone (`ENODEV`, `ENXIO`) is reopened, at the next
+    /// attempt.
     pub fn send(&mut self, frame: RawFrame) -> Result<(), CanIoError> {
+        let now = Instant::now();
+        if let Some(at) = self.retry_at
+            && now < at
+        {
+            self.stats.backoff_skips += 1;
+            return Err(CanIoError::BackingOff { id: frame.id });
+        }
         let write_error = |iface: &str, source| CanIoError::Write {
             iface: iface.to_owned(),
             id: frame.id,
             source,
-        };
-        let sock = match self.sock.take() {
-            Some(s) => s,
-            None => open_output_socket(&self.iface).map_err(|e| write_error(&self.iface, e))?,
         };
         let id = StandardId::new(frame.id).ok_or_else(|| {
             write_error(&self.iface, io::Error::from(io::ErrorKind::InvalidInput))
@@ -383,10 +446,48 @@ impl CanOutput {
         let can = CanFrame::new(id, &frame.data).ok_or_else(|| {
             write_error(&self.iface, io::Error::from(io::ErrorKind::InvalidInput))
         })?;
-        sock.write_frame(&can)
-            .map_err(|e| write_error(&self.iface, e))?;
-        self.sock = Some(sock);
-        Ok(())
+        if self.sock.is_none() {
+            match open_output_socket(&self.iface) {
+                Ok(s) => {
+                    self.stats.opens += 1;
+                    self.sock = Some(s);
+                }
+                Err(e) => {
+                    self.back_off(now);
+                    return Err(write_error(&self.iface, e));
+                }
+            }
+        }
+        let Some(sock) = &self.sock else {
+            return Err(write_error(
+                &self.iface,
+                io::Error::from(io::ErrorKind::NotConnected),
+            ));
+        };
+        match sock.write_frame(&can) {
+            Ok(()) => {
+                self.stats.frames_written += 1;
+                self.retry_at = None;
+                self.backoff = WRITE_BACKOFF_MIN;
+                Ok(())
+            }
+            Err(e) => {
+                self.stats.write_errors += 1;
+                match e.raw_os_error() {
+                    Some(libc::ENOBUFS) => self.stats.no_buffer += 1,
+                    Some(libc::ENETDOWN) => self.stats.link_down += 1,
+                    Some(libc::ENODEV | libc::ENXIO | libc::EBADF) => self.sock = None,
+                    _ => {}
+                }
+                self.back_off(now);
+                Err(write_error(&self.iface, e))
+            }
+        }
+    }
+
+    fn back_off(&mut self, now: Instant) {
+        self.retry_at = Some(now + self.backoff);
+        self.backoff = (self.backoff * 2).min(WRITE_BACKOFF_MAX);
     }
 }
 
