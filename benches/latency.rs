@@ -101,6 +101,9 @@ fn drive(client: &Client, clock: &Clock) -> Histogram<u64> {
         let deadline = start + PERIOD * (i + 1);
         while Instant::now() < deadline {
             while let Some(a) = client.alarm.receive().unwrap() {
+                if a.kind != railquake::io::payload::ALARM_KIND_CHANGE {
+                    continue; // a repetition of the state, not a decision
+                }
                 let now = clock_realtime_ns();
                 e2e.record(now.saturating_sub(a.sample_t_ns).max(1))
                     .unwrap();
@@ -111,6 +114,9 @@ fn drive(client: &Client, clock: &Clock) -> Histogram<u64> {
     let drain = Instant::now();
     while drain.elapsed() < Duration::from_millis(500) {
         while let Some(a) = client.alarm.receive().unwrap() {
+            if a.kind != railquake::io::payload::ALARM_KIND_CHANGE {
+                continue;
+            }
             e2e.record(clock_realtime_ns().saturating_sub(a.sample_t_ns).max(1))
                 .unwrap();
         }

@@ -193,7 +193,10 @@ pub fn run(
                 while !stop.load(std::sync::atomic::Ordering::Relaxed) {
                     client.alarm.wait(Duration::from_millis(10));
                     while let Some(a) = client.alarm.receive()? {
-                        let _ = alarm_tx.send((a, clock.now_ns()));
+                        // The timeline shows changes; repetitions of the state are not news.
+                        if a.kind == crate::io::payload::ALARM_KIND_CHANGE {
+                            let _ = alarm_tx.send((a, clock.now_ns()));
+                        }
                     }
                     while client.status.receive()?.is_some() {
                         heartbeats += 1;

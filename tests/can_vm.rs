@@ -222,13 +222,14 @@ fn alarm_and_heartbeat_frames_reach_candump() {
     out.send_final_heartbeat(&status(2, 1))
         .expect("send final heartbeat");
     let frames = dump.frames(5);
+    let crc = railquake::io::telegram::can_crc(0x080, &[17, 0, 0, 0, 0, 1, 0]);
     assert_eq!(
         frames[0],
-        (0x080, vec![17, 0, 0, 0, 0, 1, 0x6C, 0x01]),
-        "brake alarm bytes"
+        (0x080, vec![17, 0, 0, 0, 0, 1, 0, crc]),
+        "brake alarm bytes (ABI v2: counter 0, CRC-8)"
     );
     let a = AlarmFrame::decode(frames[0].0, &frames[0].1).expect("alarm");
-    assert_eq!((a.train_id, a.state), (17, 1));
+    assert_eq!((a.train_id, a.state, a.counter, a.crc_ok), (17, 1, 0, true));
     for (i, (id, data)) in frames[1..].iter().enumerate() {
         assert_eq!(*id, 0x081);
         let h = HeartbeatFrame::decode(*id, data).expect("heartbeat");
@@ -295,8 +296,16 @@ fn link_down_and_up_reconnects() {
     assert!(src.is_link_up() && src.raw_fd().is_some());
     write(&writer(vcan.name), sample(2));
     assert!(matches!(collect(&mut src, 1)[0], InputEvent::Accel(s) if s.seq == 2));
-    out.send_heartbeat(&status(1, 0))
-        .expect("the writer reconnects after the link is back");
+    // The writer kept its socket; once its backoff (≤ 20 ms) has passed, it writes again.
+    let t0 = Instant::now();
+    while out.send_heartbeat(&status(1, 0)).is_err() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(2),
+            "the writer does not write after the link is back: {:?}",
+            out.stats()
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
 
     // Removed altogether: the socket is gone, reconnecting fails until it exists again.
     ip(&["link", "del", vcan.name]);
@@ -316,6 +325,79 @@ fn link_down_and_up_reconnects() {
     assert!(matches!(ev[0], InputEvent::LinkUp { .. }), "{ev:?}");
     write(&writer(vcan.name), sample(3));
     assert!(matches!(collect(&mut src, 1)[0], InputEvent::Accel(s) if s.seq == 3));
+}
+
+/// The socket inodes this process holds (`/proc/self/fd` links `socket:[N]`).
+fn socket_inodes() -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir("/proc/self/fd")
+        .expect("/proc/self/fd")
+        .filter_map(|e| std::fs::read_link(e.ok()?.path()).ok())
+        .map(|p| p.to_string_lossy().into_owned())
+        .filter(|l| l.starts_with("socket:"))
+        .collect();
+    v.sort();
+    v
+}
+
+/// Issue 10 item 11: with the link down and an alarm pending, the hot loop retries every
+/// millisecond. The writer must keep its one socket (main closed and reopened it on every error:
+/// about 1000 socket/bind/ioctl/close cycles a second), back off, count, and write the alarm
+/// within its longest backoff once the link is back.
+#[test]
+#[ignore = "needs vcan: run by tests/vm/run-can-tests inside the VM"]
+fn output_keeps_its_socket_and_backs_off_while_the_link_is_down() {
+    let vcan = Vcan::new("rqback0");
+    let dump = Candump::start(vcan.name, &writer(vcan.name));
+    let mut out = CanOutput::open(vcan.name, codec()).expect("open output");
+    let sockets = socket_inodes();
+    let alarm = BrakeAlarm {
+        t_ns: 1,
+        sample_t_ns: 1,
+        episode_id: 1,
+        train_id: 7,
+        sensor_id: 1,
+        level: 0,
+        state: AlarmState::Raised,
+        pga_gal: 40.0,
+        threshold_gal: 36.0,
+        speed_kmh: 350.0,
+    };
+    vcan.set("down");
+    let t0 = Instant::now();
+    let mut tries = 0u64;
+    while t0.elapsed() < Duration::from_secs(1) {
+        assert!(out.send_alarm(&alarm).is_err(), "written to a down link");
+        tries += 1;
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let s = out.stats();
+    assert_eq!(s.opens, 1, "socket reopened while the link was down: {s:?}");
+    assert_eq!(socket_inodes(), sockets, "sockets changed: {s:?}");
+    assert_eq!(s.write_errors, s.link_down, "{s:?}");
+    // 1, 2, 4, 8, 16, then 20 ms between attempts: about 50 syscalls in a second, not 1000.
+    assert!(
+        (5..=80).contains(&s.write_errors),
+        "{} write attempts in 1 s ({tries} tries): {s:?}",
+        s.write_errors
+    );
+    assert_eq!(s.backoff_skips + s.write_errors, tries, "{s:?}");
+    assert_eq!(
+        out.alarm_counter(),
+        0,
+        "nothing was sent: the counter has not moved"
+    );
+    vcan.set("up");
+    let up = Instant::now();
+    while out.send_alarm(&alarm).is_err() {
+        assert!(up.elapsed() < Duration::from_secs(2), "{:?}", out.stats());
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let s = out.stats();
+    assert_eq!((s.opens, s.frames_written), (1, 1), "{s:?}");
+    assert_eq!(socket_inodes(), sockets);
+    let frames = dump.frames(1);
+    let a = AlarmFrame::decode(frames[0].0, &frames[0].1).expect("alarm");
+    assert_eq!((a.train_id, a.state, a.counter, a.crc_ok), (7, 1, 0, true));
 }
 
 /// An interface that exists but is down at startup: `LinkDown` first, then `LinkUp` when it comes up.

@@ -1,7 +1,9 @@
 //! End to end on real SocketCAN (vcan, inside the VM of tests/vm): `railquake run` on a vcan
 //! interface, `railquake replay` of El Centro 1940 (PEER NGA-West2 RSN6, 180°, ../shared/records)
 //! scaled to 0.1 g, and can-utils' `candump` as the independent reader of the alarm and heartbeat
-//! frames. Run by `tests/vm/run-can-tests`; on a host without CAN these tests fail loudly.
+//! frames; where a test must know what the daemon decided, it reads the daemon's own alarms on
+//! iceoryx2 instead of racing candump. Run by `tests/vm/run-can-tests`; on a host without CAN these
+//! tests fail loudly.
 
 #![allow(clippy::unwrap_used)] // Test code: a panic is a failed test with its line.
 
@@ -145,20 +147,56 @@ fn i16_at(d: &[u8], byte: usize) -> f64 {
     f64::from(i16::from_le_bytes([d[byte], d[byte + 1]])) * 0.1
 }
 
-/// (train_id, level, state, pga) of a 0x080 frame.
-fn alarm(d: &[u8]) -> (u32, u8, u8, f64) {
-    (
-        u32::from_le_bytes([d[0], d[1], d[2], d[3]]),
-        d[4],
-        d[5],
-        f64::from(u16::from_le_bytes([d[6], d[7]])) * 0.1,
-    )
+/// (train_id, level, state, crc ok) of a 0x080 frame (ABI v2), decoded by the codec.
+fn alarm(d: &[u8]) -> (u32, u8, u8, bool) {
+    let a = railquake::io::can::AlarmFrame::decode(0x080, d).unwrap();
+    (a.train_id, a.level, a.state, a.crc_ok)
 }
 
 fn brake_raised(frames: &[(u16, Vec<u8>)]) -> Option<usize> {
     frames
         .iter()
-        .position(|(id, d)| *id == 0x080 && alarm(d).1 == 0 && alarm(d).2 == 1 && alarm(d).0 == 7)
+        .position(|(id, d)| *id == 0x080 && alarm(d) == (7, 0, 1, true))
+}
+
+/// Waits up to `timeout` for the daemon to publish (over iceoryx2) a change of train 7's brake
+/// alarm to raised; every alarm telegram seen is handed to `seen`.
+fn ice_brake_raised(
+    client: &Client,
+    timeout: Duration,
+    seen: &mut Vec<railquake::io::payload::BrakeAlarm>,
+) -> Option<railquake::io::payload::BrakeAlarm> {
+    let t0 = Instant::now();
+    while t0.elapsed() < timeout {
+        client.alarm.wait(Duration::from_millis(50));
+        while let Some(a) = client.alarm.receive().unwrap() {
+            seen.push(a);
+            if a.kind == railquake::io::payload::ALARM_KIND_CHANGE
+                && (a.train_id, a.level, a.state) == (7, 0, 1)
+            {
+                return Some(a);
+            }
+        }
+    }
+    None
+}
+
+/// Waits for `n` heartbeats published after this call: the daemon's hot loop has turned since,
+/// so every frame already on the bus has been decided on.
+fn heartbeats_after(client: &Client, n: usize) {
+    while client.status.receive().unwrap().is_some() {}
+    let t0 = Instant::now();
+    let mut got = 0;
+    while got < n {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "no heartbeat from the daemon"
+        );
+        client.status.wait(Duration::from_millis(50));
+        while client.status.receive().unwrap().is_some() {
+            got += 1;
+        }
+    }
 }
 
 #[test]
@@ -203,17 +241,57 @@ fn el_centro_at_0_1_g_gives_the_brake_alarm_frame_after_the_crossing_sample() {
     rp.wait_success();
     let at = brake_raised(&frames)
         .unwrap_or_else(|| panic!("no brake alarm frame among {} frames", frames.len()));
-    let (_, _, _, pga) = alarm(&frames[at].1);
-    assert!((36.0..=98.2).contains(&pga), "alarm pga {pga}");
-    // The alarm follows a sample of sensor 1 (0x201) whose horizontal acceleration reached
-    // EAT(350 km/h) = 36 Gal (allowing 10 % for the daemon's causal filters).
-    let crossing = frames[..at].iter().position(|(id, d)| {
-        *id == 0x201 && (i16_at(d, 0).powi(2) + i16_at(d, 2).powi(2)).sqrt() >= 0.9 * 36.0
-    });
+    // The alarm follows the first sample of sensor 1 (0x201) whose horizontal acceleration came
+    // near EAT(350 km/h) = 36 Gal (within 10 %, for the daemon's causal filters), and it is not
+    // late: within 100 frames of sensor 1 (1 s of signal) of the first sample at or above 36 Gal.
+    // (main only checked that some such sample lay before the alarm, which the slice made true.)
+    let horizontal = |d: &[u8]| (i16_at(d, 0).powi(2) + i16_at(d, 2).powi(2)).sqrt();
+    let first = |gal: f64| {
+        frames
+            .iter()
+            .position(|(id, d)| *id == 0x201 && horizontal(d) >= gal)
+    };
+    let near = first(0.9 * 36.0).expect("no sample near EAT at all");
     assert!(
-        crossing.is_some(),
-        "no sample above EAT before the alarm frame"
+        near < at,
+        "alarm frame (index {at}) before any sample near EAT (index {near})"
     );
+    let over = first(36.0).expect("no sample above EAT");
+    let sensor_frames_between = frames[over.min(at)..at]
+        .iter()
+        .filter(|(id, _)| *id == 0x201)
+        .count();
+    assert!(
+        sensor_frames_between <= 100,
+        "alarm {sensor_frames_between} sensor frames after the first sample above EAT"
+    );
+    // A receiver that starts after the raise learns the alarm from the cyclic telegram, through
+    // the reference receiver's rules (README: CRC, counter).
+    use socketcan::{EmbeddedFrame, Frame, Socket};
+    let late = socketcan::CanSocket::open(vcan.name).unwrap();
+    late.set_read_timeout(Duration::from_millis(50)).unwrap();
+    let mut rx =
+        railquake::io::telegram::Receiver::new(railquake::io::telegram::ReceiverConfig::can());
+    let clock = railquake::service::Clock::new();
+    let t0 = Instant::now();
+    while rx.state(7, 0) != Some(true) {
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "the late CAN receiver never learned the alarm: {:?}",
+            rx.stats()
+        );
+        if let Ok(f) = late.read_frame() {
+            let now = clock.now_ns();
+            match f.raw_id() {
+                0x080 => {
+                    rx.on_can_frame(0x080, f.data(), now);
+                }
+                0x081 if f.data().len() == 8 => rx.on_heartbeat(u32::from(f.data()[2]), now),
+                _ => {}
+            }
+        }
+    }
+    assert_eq!(rx.stats().corrupt, 0, "{:?}", rx.stats());
     // Heartbeats keep coming (at least once a second) after the alarm.
     let after = watch(&dump, Duration::from_millis(2500), |_| false);
     let beats = after.iter().filter(|(id, _)| *id == 0x081).count();
@@ -265,18 +343,20 @@ fn interface_down_mid_run_degrades_and_recovers_without_a_crash() {
 fn two_out_of_three_with_one_sensor_replaying_noise() {
     let vcan = Vcan::new("rqd2");
     let dir = tempfile::tempdir().unwrap();
-    let cfg = vcan_config(
-        dir.path(),
-        &common::unique_prefix("vm3"),
-        vcan.name,
-        &[1, 2, 3],
-        2,
+    let prefix = common::unique_prefix("vm3");
+    let cfg = vcan_config(dir.path(), &prefix, vcan.name, &[1, 2, 3], 2);
+    // Between the two phases a sensor is silent while a replay process ends and the next starts,
+    // which takes seconds under TCG (the clean-clone failure had sensors going stale): allow 10 s
+    // of silence before a sensor stops voting, so the vote is 2oo3 throughout.
+    let text = std::fs::read_to_string(&cfg).unwrap().replacen(
+        "stale_after_periods = 200",
+        "stale_after_periods = 1000",
+        1,
     );
-    let dump = Candump::start(vcan.name, &writer(vcan.name));
+    std::fs::write(&cfg, text).unwrap();
+    let client = Client::connect("rqtest-vm3", &prefix).unwrap();
     let daemon = start_daemon(&cfg, dir.path());
-    watch(&dump, Duration::from_secs(30), |f| {
-        f.iter().any(|(id, _)| *id == 0x081)
-    });
+    heartbeats_after(&client, 1);
     // El Centro on sensor 1 only, noise on 2 and 3 (one replay each, so that sensor 3's noise can
     // go on while sensor 2 switches to the quake): one vote of two, no brake alarm.
     let el_centro = |sensors: &str| {
@@ -298,34 +378,27 @@ fn two_out_of_three_with_one_sensor_replaying_noise() {
     let noise3 = replay(&cfg, vcan.name, "noise:0.5", "3", &["--loop"]);
     let noise2 = replay(&cfg, vcan.name, "noise:0.5", "2", &["--loop"]);
     let quake = el_centro("1");
-    // candump's own buffer may drop frames under TCG, so the replay's exit (not a frame count)
-    // says when the quake is over; the candump channel keeps every line it did read.
     quake.wait_success();
-    let frames = watch(&dump, Duration::from_secs(2), |_| false);
+    // The daemon's own decisions (iceoryx2), once it has turned twice since the quake ended.
+    heartbeats_after(&client, 2);
+    let mut seen = Vec::new();
     assert!(
-        frames.iter().any(|(id, _)| *id == 0x201),
-        "no quake frames seen"
-    );
-    assert!(
-        brake_raised(&frames).is_none(),
-        "1 of 3 sensors must not raise a 2oo3 brake alarm"
+        ice_brake_raised(&client, Duration::ZERO, &mut seen).is_none(),
+        "1 of 3 sensors must not raise a 2oo3 brake alarm: {seen:?}"
     );
     // El Centro on sensors 1 and 2, noise on 3: two votes, brake alarm. Sensor 2 switches from
     // noise to the quake within its stale time, so no sensor is lost on the way.
     drop(noise2);
     let quake = el_centro("1,2");
-    let frames = watch(&dump, Duration::from_secs(120), |f| {
-        brake_raised(f).is_some()
-    });
+    let raise = ice_brake_raised(&client, Duration::from_secs(120), &mut seen);
+    let raise =
+        raise.unwrap_or_else(|| panic!("2 of 3 sensors must raise the brake alarm: {seen:?}"));
+    assert!(raise.crc_ok());
+    assert!(raise.pga_gal >= 36.0, "raised at {} Gal", raise.pga_gal);
+    assert_eq!(raise.threshold_gal, 36.0);
     assert!(
-        brake_raised(&frames).is_some(),
-        "2 of 3 sensors must raise the brake alarm"
-    );
-    let raise = &frames[brake_raised(&frames).unwrap()];
-    assert!(
-        alarm(&raise.1).3 >= 36.0,
-        "raised at {} Gal",
-        alarm(&raise.1).3
+        seen.iter().all(|a| a.cause != 2),
+        "no fail-safe (all sensors failed) alarm: {seen:?}"
     );
     drop(noise3);
     quake.wait_success();
@@ -382,6 +455,9 @@ fn sample_frame_to_alarm_frame_latency_report() {
         std::thread::sleep(Duration::from_millis(5));
     }
     while rx.read_frame().is_ok() {}
+    // Since ABI v2 a raised alarm is also repeated every 100 ms, and CAN frames do not say which
+    // is which: a raise is a state-1 frame of level 0 after a state-0 one.
+    let mut last_state = 0u8;
     for _ in 0..200 {
         let t0 = Instant::now();
         send(100.0, &mut seq);
@@ -390,9 +466,12 @@ fn sample_frame_to_alarm_frame_latency_report() {
         while Instant::now() < deadline {
             if let Ok(f) = rx.read_frame() {
                 let d = f.data();
-                if d.len() == 8 && d[4] == 0 && d[5] == 1 {
-                    lat_us.push(t0.elapsed().as_secs_f64() * 1e6);
-                    break;
+                if d.len() == 8 && d[4] == 0 {
+                    let was = std::mem::replace(&mut last_state, d[5]);
+                    if d[5] == 1 && was == 0 {
+                        lat_us.push(t0.elapsed().as_secs_f64() * 1e6);
+                        break;
+                    }
                 }
             }
         }

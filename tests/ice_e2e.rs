@@ -8,7 +8,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use railquake::io::ice::Client;
-use railquake::io::payload::{AccelSample, BrakeAlarm, Status, TrainReport};
+use railquake::io::payload::{ALARM_KIND_CHANGE, AccelSample, BrakeAlarm, Status, TrainReport};
 use railquake::service::{Clock, Daemon, StartOptions};
 use railquake::types::train_flags;
 
@@ -77,7 +77,7 @@ fn in_process_daemon_raises_for_350_kmh_and_not_for_quiet() {
     let loud = play(&client, 50.0, 100, 100, 350.0, Duration::from_millis(50));
     let brake: Vec<_> = loud
         .iter()
-        .filter(|a| a.level == 0 && a.state == 1)
+        .filter(|a| a.level == 0 && a.state == 1 && a.kind == ALARM_KIND_CHANGE)
         .collect();
     assert_eq!(brake.len(), 1, "{loud:?}");
     let a = brake[0];

@@ -54,20 +54,31 @@ fn python_iceoryx2_client_gets_the_brake_alarm() {
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
+    // Every telegram's CRC-32, computed by Python's zlib over the struct's bytes, matches, and the
+    // sequence numbers rise by one (nothing lost on a local subscriber with a 1024-sample buffer).
+    assert!(alarms.iter().all(|a| a["crc_ok"] == true), "{alarms:?}");
+    let seqs: Vec<u64> = alarms.iter().map(|a| a["seq"].as_u64().unwrap()).collect();
+    assert!(seqs.windows(2).all(|w| w[1] == w[0] + 1), "{seqs:?}");
     let brake: Vec<_> = alarms
         .iter()
         .filter(|a| a["level"] == 0 && a["state"] == 1 && a["train_id"] == 42)
         .collect();
-    assert_eq!(brake.len(), 1, "{alarms:?}");
+    // One change (kind 0), then its repetitions (kind 1) every 100 ms while it stays latched.
+    assert_eq!(
+        brake.iter().filter(|a| a["kind"] == 0).count(),
+        1,
+        "{alarms:?}"
+    );
+    assert!(brake.iter().any(|a| a["kind"] == 1), "{alarms:?}");
     // When the client stops publishing, its only sensor goes stale and the daemon latches the
-    // fail-safe section alarm (cause code 2 in `reserved`) — never silence.
+    // fail-safe section alarm (cause code 2) — never silence.
     assert!(
         alarms
             .iter()
-            .all(|a| a["train_id"] == 42 || (a["train_id"] == 0 && a["reserved"] == 2)),
+            .all(|a| a["train_id"] == 42 || (a["train_id"] == 0 && a["cause"] == 2)),
         "{alarms:?}"
     );
-    let a = brake[0];
+    let a = brake.iter().find(|a| a["kind"] == 0).unwrap();
     assert_eq!(a["train_id"], 42);
     assert_eq!(a["sensor_id"], 1);
     assert_eq!(a["threshold_gal"], 36.0, "EAT(350 km/h) = 92 − 0.16·350");

@@ -2,7 +2,8 @@
 
 Publishes a train report (train 42, 350 km/h) and a 2 Hz lateral sine of 50 Gal on sensor 1 into
 <prefix>/train and <prefix>/accel with the ABI v1 layouts of the README, notifies the event services
-of the same names, and prints every BrakeAlarm it receives on <prefix>/alarm as one JSON line.
+of the same names, and prints every BrakeAlarm telegram (ABI v2) it receives on <prefix>/alarm as one
+JSON line, with "crc_ok" telling whether its CRC-32 (zlib.crc32 of the first 68 bytes) matches.
 
 Usage: iceoryx2_client.py PREFIX
 """
@@ -12,6 +13,7 @@ import json
 import math
 import sys
 import time
+import zlib
 
 import iceoryx2 as iox2
 
@@ -57,7 +59,11 @@ class BrakeAlarm(ctypes.Structure):
         ("pga_gal", ctypes.c_float),
         ("threshold_gal", ctypes.c_float),
         ("speed_kmh", ctypes.c_float),
-        ("reserved", ctypes.c_uint32),
+        ("cause", ctypes.c_uint32),
+        ("seq", ctypes.c_uint32),
+        ("kind", ctypes.c_uint32),
+        ("active_alarms", ctypes.c_uint32),
+        ("crc32", ctypes.c_uint32),
     ]
 
     @staticmethod
@@ -91,7 +97,9 @@ def main() -> int:
             if s is None:
                 return
             a = s.payload().contents
-            alarms.append({f: getattr(a, f) for f, _ in BrakeAlarm._fields_})
+            d = {f: getattr(a, f) for f, _ in BrakeAlarm._fields_}
+            d["crc_ok"] = zlib.crc32(bytes(a)[:68]) == a.crc32
+            alarms.append(d)
 
     for i in range(300):
         now = time.time_ns()
