@@ -347,7 +347,12 @@ fn socket_inodes() -> Vec<String> {
 #[ignore = "needs vcan: run by tests/vm/run-can-tests inside the VM"]
 fn output_keeps_its_socket_and_backs_off_while_the_link_is_down() {
     let vcan = Vcan::new("rqback0");
-    let dump = Candump::start(vcan.name, &writer(vcan.name));
+    // Our own reader (candump exits when the link goes down); its read errors while down are
+    // skipped.
+    let reader = socketcan::CanSocket::open(vcan.name).expect("reader");
+    reader
+        .set_read_timeout(Duration::from_millis(50))
+        .expect("timeout");
     let mut out = CanOutput::open(vcan.name, codec()).expect("open output");
     let sockets = socket_inodes();
     let alarm = BrakeAlarm {
@@ -395,8 +400,19 @@ fn output_keeps_its_socket_and_backs_off_while_the_link_is_down() {
     let s = out.stats();
     assert_eq!((s.opens, s.frames_written), (1, 1), "{s:?}");
     assert_eq!(socket_inodes(), sockets);
-    let frames = dump.frames(1);
-    let a = AlarmFrame::decode(frames[0].0, &frames[0].1).expect("alarm");
+    let t0 = Instant::now();
+    let f = loop {
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "alarm frame not read back"
+        );
+        if let Ok(f) = reader.read_frame()
+            && f.raw_id() == 0x080
+        {
+            break f;
+        }
+    };
+    let a = AlarmFrame::decode(0x080, f.data()).expect("alarm");
     assert_eq!((a.train_id, a.state, a.counter, a.crc_ok), (7, 1, 0, true));
 }
 
