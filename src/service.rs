@@ -17,10 +17,11 @@ use iceoryx2::prelude::*;
 use crate::alarm::persist::LatchedSet;
 use crate::alarm::{Action, AlarmCause, Engine, HealthKind, InputFault, WarningKind};
 use crate::config::{Config, InputConfig};
-use crate::io::can::{CanCodec, CanInput, CanIoError, CanOutput, SeqWidener};
+use crate::io::can::{AlarmQueue, CanCodec, CanInput, CanIoError, CanOutput, SeqWidener};
 use crate::io::ice::{self, DaemonPorts, IceError, Qos, ServiceNames};
 use crate::io::input::{InputEvent, InputSource};
 use crate::io::payload;
+use crate::io::telegram::AlarmTable;
 use crate::record::{RecordMsg, Recorder, RecorderHandle, RecorderSettings, RecorderThread};
 use crate::types::{AlarmState, TimeNs};
 
@@ -88,7 +89,7 @@ impl Default for Clock {
     }
 }
 
-/// The numeric cause code carried in `BrakeAlarm.reserved` on the wire.
+/// The numeric cause code carried in `BrakeAlarm.cause` on the wire.
 pub fn cause_code(c: AlarmCause) -> u32 {
     match c {
         AlarmCause::Exceedance => 0,
@@ -126,6 +127,38 @@ pub enum HotEvent {
         service: &'static str,
         /// What iceoryx2 said.
         error: iceoryx2::port::ReceiveError,
+    },
+    /// CAN began refusing alarm frames (logged once per outage, not per attempt).
+    CanRefusing {
+        /// Alarm changes waiting in the ordered queue.
+        waiting: usize,
+        /// Changes lost because the queue was full.
+        lost: u64,
+        /// What the CAN output has done so far.
+        stats: Option<crate::io::can::CanOutputStats>,
+    },
+    /// CAN takes alarm frames again after a refusal.
+    CanRecovered {
+        /// What the CAN output has done so far.
+        stats: Option<crate::io::can::CanOutputStats>,
+    },
+    /// An alarm telegram could not be published on iceoryx2.
+    TelegramNotPublished {
+        /// Its train (0 = section).
+        train_id: u32,
+        /// 0 change, 1 cyclic repetition.
+        kind: u32,
+    },
+    /// A heartbeat could not be published on iceoryx2.
+    HeartbeatNotPublished,
+    /// A heartbeat frame could not be written to CAN.
+    HeartbeatNotOnCan,
+    /// The last heartbeat (mode "stopping") went out.
+    Stopping {
+        /// The mode before stopping.
+        mode: crate::types::Mode,
+        /// Alarms raised at the stop.
+        active_alarms: u32,
     },
     /// An operator reset was answered.
     Reset {
@@ -480,7 +513,14 @@ fn hot_thread(
         recorder,
         shared,
         can_out,
-        can_pending: [None; CAN_PENDING],
+        can_queue: AlarmQueue::new(alarm_capacity(cfg)),
+        can_refusing: false,
+        alarm_table: AlarmTable::new(
+            alarm_capacity(cfg),
+            (cfg.alarm_repeat_ms * 1e6) as u64,
+            (cfg.alarm_linger_ms * 1e6) as u64,
+        ),
+        alarm_seq: 0,
         poll_interval,
         heartbeat_ns: (cfg.heartbeat_interval_ms * 1e6) as u64,
         next_heartbeat_ns: 0,
@@ -907,8 +947,11 @@ struct CanPort {
     seq: SeqWidener,
 }
 
-/// Alarm frames that could not be written to CAN yet (retried every iteration).
-const CAN_PENDING: usize = 64;
+/// How many distinct (train, level) alarms the engine can hold: every train slot and the section,
+/// at the brake level and each extra level. Sizes the telegram table and the CAN queue.
+fn alarm_capacity(cfg: &Config) -> usize {
+    (cfg.alarm.max_trains as usize + 1) * (cfg.alarm.levels.len() + 1)
+}
 
 /// The episode recorder of a running daemon: recovers leftovers and starts the recorder thread;
 /// on drop (every way out of the hot thread) asks it to finish its files and waits for it.
@@ -985,7 +1028,14 @@ struct Hot<'a> {
     /// The episode recorder's queue (never blocks), if recording.
     recorder: Option<RecorderHandle>,
     can_out: Option<CanOutput>,
-    can_pending: [Option<crate::types::BrakeAlarm>; CAN_PENDING],
+    /// Alarm changes CAN refused, latest state per alarm, written in order before anything else.
+    can_queue: AlarmQueue,
+    /// CAN is refusing alarm frames (logged once per outage, not per attempt).
+    can_refusing: bool,
+    /// The current state of every alarm, repeated as the cyclic alarm telegram.
+    alarm_table: AlarmTable,
+    /// Sequence number of the last telegram on `<prefix>/alarm`.
+    alarm_seq: u32,
     poll_interval: Duration,
     side: &'a SyncSender<SideEvent>,
     /// Alarm changes for the persistence thread (never blocks; a full queue is counted).
@@ -1189,16 +1239,90 @@ impl Hot<'_> {
         });
     }
 
-    /// Retries alarm frames that CAN refused earlier (full queue, link down), oldest first.
+    /// Retries alarm frames that CAN refused earlier (full queue, link down), oldest change first,
+    /// each alarm's latest state only.
     fn retry_can(&mut self) {
         let Some(out) = &mut self.can_out else { return };
-        for slot in &mut self.can_pending {
-            if let Some(alarm) = slot {
-                if out.send_alarm(alarm).is_err() {
-                    return;
-                }
-                *slot = None;
+        if self.can_queue.is_empty() {
+            return;
+        }
+        let ok = self
+            .can_queue
+            .flush(&mut |a: &crate::types::BrakeAlarm| out.send_alarm(a))
+            .is_ok();
+        self.note_can(ok);
+    }
+
+    /// Logs the start and the end of a CAN refusal, not every refused attempt.
+    fn note_can(&mut self, ok: bool) {
+        if ok != self.can_refusing {
+            return;
+        }
+        self.can_refusing = !ok;
+        let stats = self.can_out.as_ref().map(CanOutput::stats);
+        let ev = if ok {
+            HotEvent::CanRecovered { stats }
+        } else {
+            HotEvent::CanRefusing {
+                waiting: self.can_queue.len(),
+                lost: self.can_queue.lost(),
+                stats,
             }
+        };
+        self.to_side(SideEvent::Hot(ev));
+    }
+
+    /// Publishes one alarm telegram on `<prefix>/alarm`: the next sequence number, the active
+    /// count, the CRC. Returns whether it was sent.
+    fn publish_telegram(
+        &mut self,
+        alarm: &crate::types::BrakeAlarm,
+        cause: u32,
+        kind: u32,
+    ) -> bool {
+        let mut wire = payload::BrakeAlarm::from_alarm(alarm, cause);
+        wire.t_ns = self.clock.now_ns();
+        wire.seq = self.alarm_seq.wrapping_add(1);
+        wire.kind = kind;
+        wire.active_alarms = self.alarm_table.active();
+        match self.ports.alarm.send(wire.seal()) {
+            Ok(()) => {
+                self.alarm_seq = wire.seq;
+                true
+            }
+            Err(_) => {
+                self.to_side(SideEvent::Hot(HotEvent::TelegramNotPublished {
+                    train_id: alarm.train_id,
+                    kind,
+                }));
+                false
+            }
+        }
+    }
+
+    /// The cyclic alarm state telegram: when due, every alarm of the table (raised, or cleared
+    /// within the linger time) once on iceoryx2 and once on CAN (unless CAN still has changes
+    /// waiting: those go first, and carry the same latest states).
+    fn cyclic_telegram(&mut self) {
+        let now = self.clock.now_ns();
+        if !self.alarm_table.cycle_due(now) {
+            return;
+        }
+        for i in 0..self.alarm_table.entries().len() {
+            let e = self.alarm_table.entries()[i];
+            self.publish_telegram(&e.alarm, e.cause, payload::ALARM_KIND_CYCLIC);
+        }
+        if let Some(out) = &mut self.can_out
+            && self.can_queue.is_empty()
+        {
+            let mut ok = true;
+            for e in self.alarm_table.entries() {
+                if out.send_alarm(&e.alarm).is_err() {
+                    ok = false;
+                    break;
+                }
+            }
+            self.note_can(ok);
         }
     }
 
@@ -1209,23 +1333,21 @@ impl Hot<'_> {
         while let Some(mut action) = self.engine.poll_action() {
             if let Action::Alarm { alarm, cause } = &mut action {
                 alarm.t_ns = self.clock.now_ns();
-                let wire = payload::BrakeAlarm::from_alarm(alarm, cause_code(*cause));
-                if let Err(e) = self.ports.alarm.send(wire) {
-                    // The alarm could not be published: make it loud; the heartbeat stays the
-                    // downstream's safety net.
-                    tracing::error!(error = %e, train_id = alarm.train_id, "ALARM NOT PUBLISHED");
-                } else {
+                let code = cause_code(*cause);
+                self.alarm_table.apply(alarm, code, alarm.t_ns);
+                if self.publish_telegram(alarm, code, payload::ALARM_KIND_CHANGE) {
                     self.summary.alarms_published += 1;
                     published = true;
                 }
-                if let Some(out) = &mut self.can_out
-                    && let Err(e) = out.send_alarm(alarm)
-                {
-                    tracing::error!(error = %e, train_id = alarm.train_id, "alarm frame not written to CAN; retrying");
-                    match self.can_pending.iter_mut().find(|p| p.is_none()) {
-                        Some(slot) => *slot = Some(*alarm),
-                        None => tracing::error!("CAN retry queue full: alarm frame lost on CAN"),
-                    }
+                if let Some(out) = &mut self.can_out {
+                    // Behind any change still waiting, never ahead of it (issue 10 item 1).
+                    let ok = self
+                        .can_queue
+                        .submit(*alarm, &mut |a: &crate::types::BrakeAlarm| {
+                            out.send_alarm(a)
+                        })
+                        .is_ok();
+                    self.note_can(ok);
                 }
                 if alarm.state == AlarmState::Raised {
                     // A raised alarm makes the next heartbeat immediate.
@@ -1257,6 +1379,7 @@ impl Hot<'_> {
     }
 
     fn heartbeat(&mut self, force: bool) {
+        self.cyclic_telegram();
         let now = self.clock.now_ns();
         if !force && now < self.next_heartbeat_ns {
             return;
@@ -1264,16 +1387,17 @@ impl Hot<'_> {
         self.next_heartbeat_ns = now + self.heartbeat_ns;
         let status = self.engine.status(now);
         self.heartbeat_counter = self.heartbeat_counter.wrapping_add(1);
-        let wire = payload::Status::from_status(&status, self.heartbeat_counter);
-        if let Err(e) = self.ports.status.send(wire) {
-            tracing::error!(error = %e, "heartbeat not published");
+        let mut wire = payload::Status::from_status(&status, self.heartbeat_counter);
+        wire.alarm_seq = self.alarm_seq;
+        if self.ports.status.send(wire).is_err() {
+            self.to_side(SideEvent::Hot(HotEvent::HeartbeatNotPublished));
         } else {
             self.summary.heartbeats += 1;
         }
         if let Some(out) = &mut self.can_out
-            && let Err(e) = out.send_heartbeat(&status)
+            && out.send_heartbeat(&status).is_err()
         {
-            tracing::warn!(error = %e, "heartbeat frame not written to CAN");
+            self.to_side(SideEvent::Hot(HotEvent::HeartbeatNotOnCan));
         }
         self.to_side(SideEvent::Status(status));
         self.record(RecordMsg::Status(status));
@@ -1285,13 +1409,17 @@ impl Hot<'_> {
         self.heartbeat_counter = self.heartbeat_counter.wrapping_add(1);
         let mut wire = payload::Status::from_status(&status, self.heartbeat_counter);
         wire.mode = payload::MODE_STOPPING;
+        wire.alarm_seq = self.alarm_seq;
         if self.ports.status.send(wire).is_ok() {
             self.summary.heartbeats += 1;
         }
         if let Some(out) = &mut self.can_out {
             let _ = out.send_final_heartbeat(&status);
         }
-        tracing::info!(mode = ?status.mode, active_alarms = status.active_alarms, "last heartbeat published (stopping)");
+        self.to_side(SideEvent::Hot(HotEvent::Stopping {
+            mode: status.mode,
+            active_alarms: status.active_alarms,
+        }));
     }
 }
 
@@ -1460,6 +1588,53 @@ fn log_hot(ev: &HotEvent, limiter: &mut LogLimiter, now: Instant) {
                 );
             }
         }
+        HotEvent::CanRefusing {
+            waiting,
+            lost,
+            stats,
+        } => tracing::error!(
+            waiting,
+            lost,
+            ?stats,
+            "alarm frames not written to CAN; retrying with backoff"
+        ),
+        HotEvent::CanRecovered { stats } => {
+            tracing::info!(?stats, "CAN takes alarm frames again")
+        }
+        HotEvent::TelegramNotPublished { train_id, kind } => {
+            let key = LogKey {
+                class: "telegram",
+                id: train_id,
+                kind: if kind == 0 { "change" } else { "cyclic" },
+            };
+            if limiter.admit(key, now) {
+                tracing::error!(train_id, kind, "ALARM TELEGRAM NOT PUBLISHED on iceoryx2");
+            }
+        }
+        HotEvent::HeartbeatNotPublished => {
+            let key = LogKey {
+                class: "heartbeat",
+                id: 0,
+                kind: "iceoryx2",
+            };
+            if limiter.admit(key, now) {
+                tracing::error!("heartbeat not published on iceoryx2");
+            }
+        }
+        HotEvent::HeartbeatNotOnCan => {
+            let key = LogKey {
+                class: "heartbeat",
+                id: 0,
+                kind: "can",
+            };
+            if limiter.admit(key, now) {
+                tracing::warn!("heartbeat frame not written to CAN");
+            }
+        }
+        HotEvent::Stopping {
+            mode,
+            active_alarms,
+        } => tracing::info!(?mode, active_alarms, "last heartbeat published (stopping)"),
         HotEvent::Reset { answer, answered } => {
             if answer.result == RESET_ACCEPTED {
                 tracing::info!(

@@ -105,11 +105,11 @@ fn wait_alarm(
 }
 
 fn is_brake_exceedance(a: &BrakeAlarm) -> bool {
-    a.level == 0 && a.state == 1 && a.train_id == 7 && a.reserved == 0
+    a.level == 0 && a.state == 1 && a.train_id == 7 && a.cause == 0
 }
 
 fn is_fail_safe(a: &BrakeAlarm) -> bool {
-    a.state == 1 && a.reserved == 2
+    a.state == 1 && a.cause == 2
 }
 
 /// Streams three sensors at 100 Hz and train 7 at 350 km/h (a report every 100 ms) until stopped;

@@ -201,7 +201,7 @@ impl Engine {
             });
             restored += 1;
         }
-        self.next_due_ns = self.next_deadline(now);
+        self.next_due_ns = self.next_due_ns.min(now);
         restored
     }
 
