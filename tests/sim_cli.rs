@@ -137,3 +137,78 @@ fn bad_usage_exits_with_2() {
     let o = railquake(&["simulate", "--model", "/nonexistent", "modes"]);
     assert_ne!(o.status.code(), Some(0));
 }
+
+/// Runs the binary in `dir` (an installed binary: no config/model below the working directory).
+fn railquake_in(dir: &std::path::Path, args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_railquake"))
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .unwrap()
+}
+
+/// `simulate modes|run|irregularity` work from a directory without config/model: they default to
+/// the embedded model, which gives the same output as `--model` on the source's config/model.
+#[test]
+fn simulate_uses_the_embedded_model_from_any_directory() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = railquake_in(dir.path(), &["simulate", "modes", "--json"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/config/model");
+    let with_model = railquake_in(dir.path(), &["simulate", "--model", model, "modes", "--json"]);
+    assert!(with_model.status.success());
+    assert_eq!(o.stdout, with_model.stdout, "embedded model = config/model");
+
+    let o = railquake_in(
+        dir.path(),
+        &[
+            "simulate",
+            "run",
+            "--speed-kmh",
+            "200",
+            "--pga-gal",
+            "50",
+            "--record",
+            "synthetic:medium",
+            "--duration-s",
+            "0.2",
+            "--json",
+        ],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(v["max_qp"].as_f64().unwrap().is_finite());
+
+    let o = railquake_in(
+        dir.path(),
+        &[
+            "simulate",
+            "irregularity",
+            "--length-m",
+            "10",
+            "--seed",
+            "1",
+            "--out",
+            "p.csv",
+        ],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(dir.path().join("p.csv").is_file());
+}
+
+/// `--model` is honoured (a missing directory is an error naming it) or, for `simulate eat` (whose
+/// model is the config's `[eat] model_dir`), rejected with exit code 2: never silently ignored.
+#[test]
+fn model_option_is_honoured_or_rejected() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = railquake_in(dir.path(), &["simulate", "--model", "nosuchmodel", "modes"]);
+    assert_ne!(o.status.code(), Some(0));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("nosuchmodel"));
+    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/config/model");
+    let o = railquake_in(dir.path(), &["simulate", "--model", model, "eat"]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("--model") && err.contains("model_dir"), "{err}");
+    let o = railquake_in(dir.path(), &["simulate", "eat", "--model", model, "--json"]);
+    assert_eq!(o.status.code(), Some(2));
+}

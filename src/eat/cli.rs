@@ -19,7 +19,7 @@ use crate::sim::SimError;
 pub struct EatArgs {
     /// Config file whose `[eat]` has `source = "simulate"` (default: the embedded
     /// config/railquake.toml). The model, ground motions, grid and cache directory come from it;
-    /// `--model` is not used.
+    /// `--model` is rejected (set `[eat] model_dir` instead).
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Machine-readable output (one JSON object).

@@ -15,9 +15,10 @@ use super::{Model, SimError};
 #[derive(clap::Args, Debug, Clone)]
 pub struct SimulateArgs {
     /// Directory of the model files (vehicle.toml, bridge.toml, track.toml, simulation.toml,
-    /// ground_motion.toml).
-    #[arg(long, default_value = "config/model", global = true)]
-    pub model: PathBuf,
+    /// ground_motion.toml); default: the model built into the binary (config/model of its source).
+    /// Not accepted by `simulate eat`, which takes the model from the config's `[eat] model_dir`.
+    #[arg(long, global = true)]
+    pub model: Option<PathBuf>,
     /// What to do.
     #[command(subcommand)]
     pub command: SimulateCommand,
@@ -128,12 +129,33 @@ pub fn resolve_ground(
     }))
 }
 
+impl SimulateArgs {
+    /// The model of `--model`, or the embedded one: an installed binary simulates from any
+    /// working directory.
+    pub fn load_model(&self) -> Result<Model, SimError> {
+        match &self.model {
+            Some(dir) => Model::load(dir),
+            None => crate::eat::simulate::embedded_model(),
+        }
+    }
+}
+
 /// Runs a `simulate` subcommand, writing its output to `out`.
 pub fn run(args: &SimulateArgs, out: &mut dyn Write) -> Result<(), SimError> {
     if let SimulateCommand::Eat(a) = &args.command {
+        // The table must be the one the daemon computes from the same config, so the model comes
+        // from the config only (silently ignoring --model would compute something else).
+        if let Some(dir) = &args.model {
+            return Err(SimError::Usage(format!(
+                "simulate eat does not take --model ({}): the model comes from the config; set \
+                 [eat] model_dir = \"{}\" in the file given with --config",
+                dir.display(),
+                dir.display()
+            )));
+        }
         return crate::eat::cli::run_eat(a, out);
     }
-    let mut model = Model::load(&args.model)?;
+    let mut model = args.load_model()?;
     let o = "<output>";
     match &args.command {
         SimulateCommand::Modes { json } => {
