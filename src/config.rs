@@ -1542,7 +1542,7 @@ impl Validator<'_> {
             } = m
             {
                 for p in std::iter::once(horizontal).chain(vertical) {
-                    if !p.is_file() {
+                    if !p.is_file() && crate::sim::mseed::split_selector(p).is_none() {
                         return Err(self.err(
                             &[Key("eat"), Key("motions"), Index(i)],
                             format!("names {}, which is not a readable file", p.display()),

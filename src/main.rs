@@ -1,7 +1,6 @@
 //! The `railquake` command line: parses arguments, sets up logging, calls the library, maps errors to
 //! exit codes (0 ok, 2 bad usage or config, 1 runtime failure).
 
-use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -69,6 +68,9 @@ enum Command {
     },
     /// Simulate the train–track–bridge system (bridge modes, one run, track irregularity).
     Simulate(railquake::sim::cli::SimulateArgs),
+    /// Show a running daemon's state from its heartbeat and alarms (exit 0 normal, 3 degraded,
+    /// 4 failed or no heartbeat, 5 no daemon).
+    Status(railquake::status::StatusArgs),
     /// Validate a config and print what it resolves to, with the EAT(V) table in use.
     CheckConfig {
         #[command(flatten)]
@@ -107,20 +109,6 @@ fn load_config(arg: &ConfigArg) -> Result<Config, Failure> {
         None => Config::embedded_default(),
     }
     .map_err(usage)
-}
-
-fn init_tracing() {
-    use tracing_subscriber::{EnvFilter, fmt, prelude::*};
-    let filter = EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| EnvFilter::new("info,iceoryx2_bb_loggers=error"));
-    tracing_subscriber::registry()
-        .with(filter)
-        .with(
-            fmt::layer()
-                .with_writer(std::io::stderr)
-                .with_ansi(std::io::stderr().is_terminal()),
-        )
-        .init();
 }
 
 fn real_main(cli: Cli) -> Result<(), Failure> {
@@ -229,6 +217,20 @@ fn real_main(cli: Cli) -> Result<(), Failure> {
                 error: e.into(),
             })
         }
+        Command::Status(args) => {
+            let mut out = std::io::stdout().lock();
+            match railquake::status::run(&args, &mut out) {
+                Ok(state) => match state.exit_code() {
+                    0 => Ok(()),
+                    code => Err(Failure {
+                        code,
+                        error: anyhow::anyhow!("status: {}", state.as_str().replace('_', " ")),
+                    }),
+                },
+                Err(e @ railquake::status::StatusError::Usage(_)) => Err(usage(e)),
+                Err(e) => Err(e.into()),
+            }
+        }
         Command::CheckConfig { config, json } => {
             let cfg = load_config(&config)?;
             if json {
@@ -243,7 +245,7 @@ fn real_main(cli: Cli) -> Result<(), Failure> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    init_tracing();
+    railquake::logging::init();
     match real_main(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(f) => {

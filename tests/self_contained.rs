@@ -116,7 +116,10 @@ fn records_match_their_checksums() {
     listed_md5.sort();
     assert_eq!(on_disk, listed_md5, "MD5SUMS.txt vs files in data/records");
     for (sum, file) in &sha {
-        let got = format!("{:x}", Sha256::digest(std::fs::read(dir.join(file)).unwrap()));
+        let got = format!(
+            "{:x}",
+            Sha256::digest(std::fs::read(dir.join(file)).unwrap())
+        );
         assert_eq!(&got, sum, "data/records/{file}: SHA-256 differs");
     }
     // The MD5 lines are the source's: checked with coreutils' md5sum (on every Debian and CI image).

@@ -155,7 +155,10 @@ fn simulate_uses_the_embedded_model_from_any_directory() {
     let o = railquake_in(dir.path(), &["simulate", "modes", "--json"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let model = concat!(env!("CARGO_MANIFEST_DIR"), "/config/model");
-    let with_model = railquake_in(dir.path(), &["simulate", "--model", model, "modes", "--json"]);
+    let with_model = railquake_in(
+        dir.path(),
+        &["simulate", "--model", model, "modes", "--json"],
+    );
     assert!(with_model.status.success());
     assert_eq!(o.stdout, with_model.stdout, "embedded model = config/model");
 
@@ -208,7 +211,10 @@ fn model_option_is_honoured_or_rejected() {
     let o = railquake_in(dir.path(), &["simulate", "--model", model, "eat"]);
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("--model") && err.contains("model_dir"), "{err}");
+    assert!(
+        err.contains("--model") && err.contains("model_dir"),
+        "{err}"
+    );
     let o = railquake_in(dir.path(), &["simulate", "eat", "--model", model, "--json"]);
     assert_eq!(o.status.code(), Some(2));
 }

@@ -175,11 +175,17 @@ pub fn cache_key(spec: &SimulateSpec, model: &Model) -> Result<String, SimulateE
                 vertical,
             } => {
                 for p in std::iter::once(horizontal).chain(vertical) {
-                    let bytes = std::fs::read(p).map_err(|source| SimulateError::Io {
+                    // A miniSEED `FILE#CHANNEL:UNITS`: the file's bytes and the selection.
+                    let selected = crate::sim::mseed::split_selector(p);
+                    let file = selected.map_or(p.as_path(), |(f, _)| f);
+                    let bytes = std::fs::read(file).map_err(|source| SimulateError::Io {
                         path: p.clone(),
                         source,
                     })?;
                     k = k.part("record", &bytes);
+                    if let Some((_, sel)) = selected {
+                        k = k.part("selector", sel.as_bytes());
+                    }
                 }
                 k = k.part("vertical", &[u8::from(vertical.is_some())]);
             }

@@ -181,6 +181,48 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Input<T> {
         }
     }
 
+    /// Opens a subscriber on an existing service, or `Ok(None)` if nobody created it. It never
+    /// creates the service, so that a monitoring client (`railquake status`) started before the
+    /// daemon does not fix the service's QoS.
+    pub fn open_existing(node: &Node<ipc::Service>, name: &str) -> Result<Option<Self>, IceError> {
+        use iceoryx2::service::builder::event::EventOpenError;
+        use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
+        let service_name = ice!(ServiceName::new(name), format!("use service name {name:?}"))?;
+        let service = match node
+            .service_builder(&service_name)
+            .publish_subscribe::<T>()
+            .open()
+        {
+            Ok(s) => s,
+            Err(PublishSubscribeOpenError::DoesNotExist) => return Ok(None),
+            Err(e) => return Err(ice_err(format!("open service {name}"))(&e)),
+        };
+        let ev = match node.service_builder(&service_name).event().open() {
+            Ok(e) => e,
+            Err(EventOpenError::DoesNotExist) => return Ok(None),
+            Err(e) => return Err(ice_err(format!("open event service {name}"))(&e)),
+        };
+        let subscriber = ice!(
+            service.subscriber_builder().create(),
+            format!("create subscriber on {name}")
+        )?;
+        let listener = ice!(
+            ev.listener_builder().create(),
+            format!("create listener on {name}")
+        )?;
+        Ok(Some(Input {
+            _service: service,
+            _event: ev,
+            subscriber,
+            listener,
+        }))
+    }
+
+    /// Publishers currently connected to the service (0: nobody publishes, e.g. no daemon).
+    pub fn publishers(&self) -> usize {
+        self._service.dynamic_config().number_of_publishers()
+    }
+
     /// Consumes pending notifications without blocking.
     pub fn drain_events(&self) {
         // A failed try_wait only means no notification could be read; the poll interval covers it.

@@ -1,4 +1,5 @@
-//! Ground motion: readers for PEER NGA `.AT2`, K-NET/KiK-net ASCII and two-column text/CSV records,
+//! Ground motion: readers for PEER NGA `.AT2`, K-NET/KiK-net ASCII, two-column text/CSV and (in
+//! [`super::mseed`]) miniSEED records,
 //! baseline correction, scaling to a target PGA, resampling to the integrator step, and a seeded
 //! synthetic generator (Kanai–Tajimi filtered noise with a Jennings envelope, one parameter set per
 //! site class).
@@ -117,15 +118,27 @@ impl Record {
     }
 }
 
-/// Loads one record component, choosing the reader by content: PEER `.AT2` (a `NPTS=` / `DT=` line
+/// Loads one record component, choosing the reader by content: miniSEED v2/v3 (`FILE#CHANNEL:UNITS`,
+/// see [`super::mseed`]), PEER `.AT2` (a `NPTS=` / `DT=` line
 /// on line 4), K-NET/KiK-net ASCII (`Scale Factor` and `Memo.` header lines), or two columns `t a`
 /// (whitespace or comma separated, optional `#` comments and one header line; units from the header,
 /// g by default, as all files in `data/records`).
 pub fn load_record(path: &Path) -> Result<Record, SimError> {
     let p = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| SimError::Input {
+    if let Some((file, selector)) = super::mseed::split_selector(path) {
+        return super::mseed::load_channel(file, Some(selector))?.check(&p);
+    }
+    let bytes = std::fs::read(path).map_err(|source| SimError::Input {
         path: p.clone(),
         source,
+    })?;
+    if super::mseed::is_mseed(&bytes) {
+        // Fails, listing the channels: miniSEED needs a channel and its units.
+        return super::mseed::load_channel(path, None)?.check(&p);
+    }
+    let text = String::from_utf8(bytes).map_err(|e| SimError::Input {
+        path: p.clone(),
+        source: std::io::Error::new(std::io::ErrorKind::InvalidData, e),
     })?;
     let name = path
         .file_name()
