@@ -275,10 +275,11 @@ fn toml_sections() -> Vec<(String, String)> {
     let mut out = vec![(String::new(), String::new())];
     for line in text.lines() {
         let l = line.trim_start_matches('#').trim_start();
-        if l.starts_with('[') && !l.starts_with("[{") {
-            if let Some(name) = table_names(l.split('#').next().unwrap_or("")).first() {
-                out.push((name.clone(), String::new()));
-            }
+        if l.starts_with('[')
+            && !l.starts_with("[{")
+            && let Some(name) = table_names(l.split('#').next().unwrap_or("")).first()
+        {
+            out.push((name.clone(), String::new()));
         }
         let last = out.last_mut().unwrap();
         last.1.push_str(line);

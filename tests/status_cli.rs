@@ -18,9 +18,11 @@ fn status(args: &[&str]) -> Output {
 }
 
 /// Starts `railquake run` with one sensor under `prefix`; returns it once `status` sees it.
+// The child is returned to the caller, which waits for it in `stop` (the lint does not follow it).
+#[allow(clippy::zombie_processes)]
 fn daemon(dir: &Path, prefix: &str) -> Child {
     let cfg = common::write_config(dir, prefix, common::ONE_SENSOR);
-    let child = Command::new(EXE)
+    let mut child = Command::new(EXE)
         .args(["run", "--config"])
         .arg(&cfg)
         .current_dir(dir)
@@ -34,10 +36,11 @@ fn daemon(dir: &Path, prefix: &str) -> Child {
         if !v["heartbeat"].is_null() {
             return child;
         }
-        assert!(
-            t0.elapsed() < Duration::from_secs(60),
-            "the daemon never published a heartbeat"
-        );
+        if t0.elapsed() > Duration::from_secs(60) {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("the daemon never published a heartbeat");
+        }
     }
 }
 
