@@ -8,7 +8,6 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 use serde::Serialize;
-use sha2::{Digest, Sha256};
 
 use crate::eat::{EatError, EatTable};
 
@@ -18,8 +17,7 @@ pub const DEFAULT_CONFIG_TOML: &str = include_str!("../config/railquake.toml");
 /// The name shown for the embedded default in error messages.
 pub const DEFAULT_CONFIG_NAME: &str = "<embedded config/railquake.toml>";
 
-/// Standard gravity, Gal per g.
-pub const GAL_PER_G: f64 = 980.665;
+pub use crate::types::GAL_PER_G;
 
 /// A configuration error: where it is and what was expected.
 #[derive(Debug, thiserror::Error)]
@@ -1599,13 +1597,7 @@ impl Validator<'_> {
     }
 }
 
-/// First 8 bytes of SHA-256, big-endian: the content hash used for configs and tables.
-pub fn hash64(bytes: &[u8]) -> u64 {
-    let digest = Sha256::digest(bytes);
-    let mut first = [0u8; 8];
-    first.copy_from_slice(&digest[..8]);
-    u64::from_be_bytes(first)
-}
+pub use crate::eat::hash64;
 
 #[cfg(test)]
 mod tests {

@@ -138,3 +138,6 @@ pub struct Status {
     /// First 16 hex digits of the sim-cache key as a number (0 unless simulated).
     pub eat_cache_key: u64,
 }
+
+/// Standard gravity, Gal per g.
+pub const GAL_PER_G: f64 = 980.665;

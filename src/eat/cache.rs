@@ -216,6 +216,7 @@ mod tests {
                 records: vec!["x".into()],
                 critical: vec![],
                 runs: vec![],
+                simulations: 0,
             },
             curves: LimitCurves {
                 qp: vec![p],

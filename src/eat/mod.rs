@@ -196,7 +196,7 @@ impl EatTable {
             bytes.extend_from_slice(&p.speed_kmh.to_le_bytes());
             bytes.extend_from_slice(&p.eat_gal.to_le_bytes());
         }
-        crate::config::hash64(&bytes)
+        hash64(&bytes)
     }
 
     /// The threshold at a speed. Never allocates. A negative or non-finite speed is the caller's
@@ -311,6 +311,15 @@ impl fmt::Display for EatTable {
         }
         Ok(())
     }
+}
+
+/// First 8 bytes of SHA-256, big-endian: the content hash used for configs and tables.
+pub fn hash64(bytes: &[u8]) -> u64 {
+    use sha2::{Digest, Sha256};
+    let digest = Sha256::digest(bytes);
+    let mut first = [0u8; 8];
+    first.copy_from_slice(&digest[..8]);
+    u64::from_be_bytes(first)
 }
 
 #[cfg(test)]

@@ -245,7 +245,7 @@ pub fn runs_csv(result: &EatResult) -> String {
             r.record,
             name.replace('"', "\"\""),
             r.pga_gal,
-            r.pga_gal / crate::config::GAL_PER_G,
+            r.pga_gal / crate::types::GAL_PER_G,
             if r.grid { "grid" } else { "bisection" },
             r.indices.qp,
             r.indices.lateral_force_kn,
@@ -317,7 +317,7 @@ pub fn summary_md(input: &ReportInput<'_>, files: &[PathBuf]) -> String {
             s.speeds_kmh.len(),
             s.pga_grid_gal.last().copied().unwrap_or(0.0),
             s.pga_grid_gal.len(),
-            s.pga_grid_gal.last().copied().unwrap_or(0.0) / crate::config::GAL_PER_G,
+            s.pga_grid_gal.last().copied().unwrap_or(0.0) / crate::types::GAL_PER_G,
             s.bisection_steps
         ),
     );

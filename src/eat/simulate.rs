@@ -1,6 +1,7 @@
 //! `eat.source = "simulate"`: EAT(V) from the embedded simulator. Builds the cache key from the model,
-//! the ground-motion files, the sweep and simplification settings and `SIM_MODEL_VERSION`; loads a
-//! matching sim-cache entry, or runs the sweep (progress reported) and stores a new one.
+//! the ground-motion files, the sweep and simplification settings, `SIM_MODEL_VERSION` and a hash of
+//! the sweep and derivation code ([`EAT_CODE_HASH`]); loads a matching sim-cache entry, or runs the
+//! sweep (progress reported) and stores a new one.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -29,6 +30,14 @@ pub fn embedded_model() -> Result<Model, SimError> {
 /// model or the default sweep changes, `committed_sim_cache_matches_the_default_config` fails and
 /// says how to regenerate it (then update this path).
 const EMBEDDED_DEFAULT_ENTRY: &str = include_str!("../../sim-cache/eat-99b70cde1121da52.json");
+
+/// Hash of the non-test code of src/sim/sweep.rs and src/eat/derive.rs, computed by build.rs: part of
+/// the cache key, so that a changed sweep or derivation never serves an old table.
+pub const EAT_CODE_HASH: &str = env!("RAILQUAKE_EAT_CODE_HASH");
+
+/// Record time a run goes on after the 95 % Arias time, s: several periods of the car body's lateral
+/// modes (≈ 1 Hz), so that the response to the last strong cycles is seen.
+pub const WINDOW_AFTER_S: f64 = 5.0;
 
 /// One ground motion of the set.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -118,23 +127,31 @@ pub enum SimulateError {
 }
 
 /// Runs the simulator for the sweep: one [`crate::sim::engine::Simulator`] (bridge modes computed
-/// once) shared by all runs.
+/// once) shared by all runs. A run under a quake stops [`WINDOW_AFTER_S`] after the record's 95 %
+/// Arias time (at the latest; a fast train may leave the bridge earlier): what follows cannot raise
+/// the indices any more.
 struct SimEvaluator {
     sim: crate::sim::engine::Simulator,
     motions: Vec<GroundMotion>,
+    /// Per motion: the simulated-duration cap, s.
+    duration_cap_s: Vec<Option<f64>>,
 }
 
 impl Evaluator for SimEvaluator {
     fn evaluate(&self, speed_kmh: f64, record: usize, pga_gal: f64) -> Result<Indices, String> {
-        let ground = if pga_gal > 0.0 {
-            self.motions.get(record).cloned()
+        let (ground, duration_s) = if pga_gal > 0.0 {
+            (
+                self.motions.get(record).cloned(),
+                self.duration_cap_s.get(record).copied().flatten(),
+            )
         } else {
-            None
+            (None, None)
         };
         let sc = Scenario {
             speed_kmh,
             pga_gal,
             ground,
+            duration_s,
             ..Scenario::quiet(speed_kmh)
         };
         let r = self.sim.run(&sc).map_err(|e| e.to_string())?;
@@ -157,13 +174,36 @@ impl Evaluator for SimEvaluator {
     }
 }
 
+/// The simulated-duration cap of a motion: a run starts at most `SETTLE_S` before the record (the
+/// engine's rule), so a cap of `SETTLE_S + t95 + WINDOW_AFTER_S` ends it no earlier than
+/// `WINDOW_AFTER_S` after the 95 % Arias time of either component.
+fn duration_cap_s(g: &GroundMotion) -> Option<f64> {
+    let g = g.baseline_corrected();
+    let t95 = std::iter::once(&g.horizontal)
+        .chain(g.vertical.as_ref())
+        .filter_map(|r| sweep::strong_motion_window(&r.accel_gal, r.dt_s))
+        .map(|(_, t95)| t95)
+        .reduce(f64::max)?;
+    Some(crate::sim::engine::SETTLE_S + t95 + WINDOW_AFTER_S)
+}
+
 /// The cache key of a spec (reads the model and every ground-motion file).
 pub fn cache_key(spec: &SimulateSpec, model: &Model) -> Result<String, SimulateError> {
+    cache_key_for_code(spec, model, EAT_CODE_HASH)
+}
+
+/// [`cache_key`] for a given code hash (tests show that it enters the key).
+pub fn cache_key_for_code(
+    spec: &SimulateSpec,
+    model: &Model,
+    code_hash: &str,
+) -> Result<String, SimulateError> {
     fn json<T: Serialize>(v: &T) -> Result<Vec<u8>, SimulateError> {
         serde_json::to_vec(v).map_err(|e| SimulateError::Key(e.to_string()))
     }
     let mut k = KeyBuilder::default()
         .part("sim_model_version", &SIM_MODEL_VERSION.to_le_bytes())
+        .part("eat_code", code_hash.as_bytes())
         .part("model", model.canonical_json()?.as_bytes())
         .part("sweep", &json(&spec.sweep)?)
         .part("simplify", &json(&spec.simplify)?);
@@ -289,6 +329,7 @@ pub fn evaluator(spec: &SimulateSpec, model: &Model) -> Result<impl Evaluator, S
         .collect::<Result<Vec<_>, SimError>>()?;
     Ok(SimEvaluator {
         sim: crate::sim::engine::Simulator::new(model)?,
+        duration_cap_s: motions.iter().map(duration_cap_s).collect(),
         motions,
     })
 }

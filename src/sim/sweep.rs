@@ -1,11 +1,19 @@
 //! The EAT sweep: for every (speed, ground motion), the critical PGA at which each safety index reaches
-//! its limit — evaluated on the paper's PGA grid in ascending order, interpolated between grid
-//! points, and refined by bisection for the first index to cross (which decides EAT).
+//! its limit. Only the runs that decide the answer are made ([`Strategy::Bisect`]): the quake-free
+//! PGA-0 run once per speed (it does not depend on the ground motion), the top of the PGA grid once
+//! (a criterion not reached there needs no other run), then bisection over the grid to the first
+//! grid point at which each criterion's limit is reached, and `bisection_steps` halvings inside that
+//! grid interval, ending with linear interpolation. [`Strategy::FullScan`] evaluates every grid point
+//! first and is kept as the reference the fast strategy is tested against: for indices that rise
+//! with PGA both give the same bits.
+//!
+//! [`strong_motion_window`] gives the part of a record that can act on the train (Arias 5–95 %),
+//! which the simulator's evaluator uses to stop runs early.
 //!
 //! The coupled simulation itself is behind [`Evaluator`], so that the sweep logic is tested against
 //! closed-form indices and runs the real simulator unchanged. Jobs run in parallel with rayon; each job
 //! is sequential and results are collected in job order, so the result does not depend on the thread
-//! count.
+//! count, nor on how the jobs are split into shards ([`run_jobs`], [`assemble`]).
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -99,7 +107,7 @@ impl SweepSettings {
         SweepSettings {
             speeds_kmh: (0..=20).map(|i| f64::from(i) * 20.0).collect(),
             pga_grid_gal: (0..=12)
-                .map(|i| f64::from(i) * 0.02 * crate::config::GAL_PER_G)
+                .map(|i| f64::from(i) * 0.02 * crate::types::GAL_PER_G)
                 .collect(),
             bisection_steps: 4,
             limits: Limits::default(),
@@ -107,7 +115,8 @@ impl SweepSettings {
     }
 }
 
-/// Runs one coupled simulation. Implementations must be deterministic.
+/// Runs one coupled simulation. Implementations must be deterministic, and at `pga_gal = 0` (no
+/// quake) the result must not depend on `record`: the sweep makes that run once per speed.
 pub trait Evaluator: Sync {
     /// The indices for a train at `speed_kmh` under ground motion `record` scaled to `pga_gal`.
     fn evaluate(&self, speed_kmh: f64, record: usize, pga_gal: f64) -> Result<Indices, String>;
@@ -141,12 +150,14 @@ pub struct Critical {
     pub speed_kmh: f64,
     /// Ground-motion index.
     pub record: usize,
-    /// Critical PGA per criterion (in [`CRITERIA`] order), Gal, interpolated between grid points;
-    /// `None` if the limit is not reached on the grid.
+    /// Critical PGA per criterion (in [`CRITERIA`] order), Gal: the first grid interval in which the
+    /// limit is reached, refined by `bisection_steps` halvings and linear interpolation; `None` if
+    /// the limit is not reached at the top of the grid.
     pub per_criterion_gal: [Option<f64>; 3],
-    /// Critical PGA of the first criterion to cross, refined by bisection; `None` if none crosses.
+    /// Critical PGA of the first criterion to cross (the least of `per_criterion_gal`); `None` if none
+    /// crosses.
     pub envelope_gal: Option<f64>,
-    /// Criteria that were seen to decrease with rising PGA on the grid (first crossing taken).
+    /// Criteria that were seen to decrease with rising PGA between evaluated grid points.
     pub non_monotone: Vec<Criterion>,
 }
 
@@ -172,6 +183,9 @@ pub enum SweepError {
         /// The evaluator's message.
         message: String,
     },
+    /// Shard results do not fit together.
+    #[error("shards: {0}")]
+    Shards(String),
 }
 
 /// All results of a sweep.
@@ -183,16 +197,61 @@ pub struct SweepResult {
     pub records: Vec<String>,
     /// Per (speed, record), in speed-major order.
     pub critical: Vec<Critical>,
-    /// Every run, in job order.
+    /// Every (speed, record, PGA) evaluated, in job order. The PGA-0 run of a speed is made once and
+    /// listed in each of that speed's jobs.
     pub runs: Vec<RunRecord>,
+    /// Simulations actually made.
+    #[serde(default)]
+    pub simulations: usize,
 }
 
-/// Runs the sweep. `progress(done_jobs, total_jobs)` is called from worker threads.
+/// How each job finds its crossings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Strategy {
+    /// Bracketing and bisection: only the runs that decide the answer.
+    #[default]
+    Bisect,
+    /// Every grid point, then the same refinement: the brute-force reference.
+    FullScan,
+}
+
+/// The outcome of one (speed, ground motion) job, as a shard stores it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JobResult {
+    /// Index of the job (speed-major: `speed_index × records + record`).
+    pub job: usize,
+    /// Its crossings.
+    pub critical: Critical,
+    /// Its evaluated points, in evaluation order.
+    pub runs: Vec<RunRecord>,
+    /// Simulations made for it (the shared PGA-0 run counted for record 0 only).
+    pub simulations: usize,
+}
+
+/// Runs the sweep with [`Strategy::Bisect`]. `progress(done_jobs, total_jobs)` is called from
+/// worker threads.
 pub fn run(
     eval: &dyn Evaluator,
     settings: &SweepSettings,
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<SweepResult, SweepError> {
+    run_with(eval, settings, Strategy::Bisect, progress)
+}
+
+/// Runs the whole sweep with a strategy.
+pub fn run_with(
+    eval: &dyn Evaluator,
+    settings: &SweepSettings,
+    strategy: Strategy,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<SweepResult, SweepError> {
+    let all: Vec<usize> = (0..job_count(eval, settings)?).collect();
+    let jobs = run_jobs(eval, settings, strategy, &all, progress)?;
+    assemble(eval, settings, jobs)
+}
+
+/// Number of (speed, ground motion) jobs, after checking the settings.
+pub fn job_count(eval: &dyn Evaluator, settings: &SweepSettings) -> Result<usize, SweepError> {
     let grid = &settings.pga_grid_gal;
     if grid.len() < 2 || grid[0] != 0.0 || grid.windows(2).any(|w| w[1] <= w[0]) {
         return Err(SweepError::Settings(
@@ -204,124 +263,293 @@ pub fn run(
             "speeds_kmh must be non-empty and rise".into(),
         ));
     }
-    let n_rec = eval.records();
-    if n_rec == 0 {
+    if eval.records() == 0 {
         return Err(SweepError::Settings("no ground motions".into()));
     }
-    let jobs: Vec<(f64, usize)> = settings
-        .speeds_kmh
-        .iter()
-        .flat_map(|&v| (0..n_rec).map(move |r| (v, r)))
-        .collect();
-    let total = jobs.len();
-    let done = std::sync::atomic::AtomicUsize::new(0);
-    let results: Vec<Result<(Critical, Vec<RunRecord>), SweepError>> = jobs
+    Ok(settings.speeds_kmh.len() * eval.records())
+}
+
+/// The jobs of shard `k` of `n` (0-based): every `n`-th job from `k`, so that each shard gets a mix
+/// of slow and fast speeds.
+pub fn shard_jobs(total: usize, k: usize, n: usize) -> Vec<usize> {
+    (k..total).step_by(n.max(1)).collect()
+}
+
+/// Runs the given jobs (indices below [`job_count`]) in parallel; the result is in the order given.
+pub fn run_jobs(
+    eval: &dyn Evaluator,
+    settings: &SweepSettings,
+    strategy: Strategy,
+    jobs: &[usize],
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Vec<JobResult>, SweepError> {
+    let total = job_count(eval, settings)?;
+    let n_rec = eval.records();
+    if let Some(&j) = jobs.iter().find(|&&j| j >= total) {
+        return Err(SweepError::Settings(format!(
+            "job {j} out of range (the sweep has {total})"
+        )));
+    }
+    // The PGA-0 runs of the speeds these jobs need, once per speed.
+    let mut speeds: Vec<usize> = jobs.iter().map(|&j| j / n_rec).collect();
+    speeds.dedup();
+    speeds.sort_unstable();
+    speeds.dedup();
+    let quiet: Vec<(usize, Indices)> = speeds
         .par_iter()
-        .map(|&(v, r)| {
-            let out = one_job(eval, settings, v, r);
+        .map(|&si| {
+            let v = settings.speeds_kmh[si];
+            eval.evaluate(v, 0, 0.0)
+                .map(|i| (si, i))
+                .map_err(|message| SweepError::Run {
+                    speed_kmh: v,
+                    record: 0,
+                    name: eval.record_name(0),
+                    pga_gal: 0.0,
+                    message,
+                })
+        })
+        .collect::<Result<_, _>>()?;
+    let quiet_of = |si: usize| {
+        quiet
+            .iter()
+            .find(|(s, _)| *s == si)
+            .map(|(_, i)| *i)
+            .unwrap_or_default()
+    };
+    let n_jobs = jobs.len();
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    jobs.par_iter()
+        .map(|&j| {
+            let (si, record) = (j / n_rec, j % n_rec);
+            let out = one_job(
+                eval,
+                settings,
+                strategy,
+                settings.speeds_kmh[si],
+                record,
+                quiet_of(si),
+            )
+            .map(|(critical, runs, sims)| JobResult {
+                job: j,
+                critical,
+                runs,
+                simulations: sims + usize::from(record == 0),
+            });
             let d = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-            progress(d, total);
+            progress(d, n_jobs);
             out
         })
-        .collect();
+        .collect()
+}
+
+/// Puts job results (from one run or from shards, in any order) together into the sweep result;
+/// every job must be present exactly once.
+pub fn assemble(
+    eval: &dyn Evaluator,
+    settings: &SweepSettings,
+    jobs: Vec<JobResult>,
+) -> Result<SweepResult, SweepError> {
+    let records = (0..eval.records()).map(|r| eval.record_name(r)).collect();
+    assemble_named(settings, records, jobs)
+}
+
+/// [`assemble`] with the ground-motion names given (for a merge without the motions loaded).
+pub fn assemble_named(
+    settings: &SweepSettings,
+    records: Vec<String>,
+    mut jobs: Vec<JobResult>,
+) -> Result<SweepResult, SweepError> {
+    let total = settings.speeds_kmh.len() * records.len();
+    jobs.sort_by_key(|j| j.job);
+    if jobs.len() != total || jobs.iter().enumerate().any(|(i, j)| j.job != i) {
+        let have: std::collections::BTreeSet<usize> = jobs.iter().map(|j| j.job).collect();
+        let missing: Vec<usize> = (0..total).filter(|j| !have.contains(j)).collect();
+        return Err(SweepError::Shards(format!(
+            "{} job results for {total} jobs (missing {missing:?}, or duplicated)",
+            jobs.len()
+        )));
+    }
     let mut critical = Vec::with_capacity(total);
     let mut runs = Vec::new();
-    for r in results {
-        let (c, rr) = r?;
-        critical.push(c);
-        runs.extend(rr);
+    let mut simulations = 0;
+    for j in jobs {
+        critical.push(j.critical);
+        runs.extend(j.runs);
+        simulations += j.simulations;
     }
     Ok(SweepResult {
         settings: settings.clone(),
-        records: (0..n_rec).map(|r| eval.record_name(r)).collect(),
+        records,
         critical,
         runs,
+        simulations,
     })
+}
+
+/// The evaluated points of one job, by PGA.
+struct Points<'a> {
+    eval: &'a dyn Evaluator,
+    speed_kmh: f64,
+    record: usize,
+    /// (PGA, on the grid, indices), in evaluation order.
+    done: Vec<(f64, bool, Indices)>,
+    simulations: usize,
+}
+
+impl Points<'_> {
+    fn at(&mut self, pga_gal: f64, grid: bool) -> Result<Indices, SweepError> {
+        if let Some(&(_, _, i)) = self.done.iter().find(|(p, _, _)| *p == pga_gal) {
+            return Ok(i);
+        }
+        let i = self
+            .eval
+            .evaluate(self.speed_kmh, self.record, pga_gal)
+            .map_err(|message| SweepError::Run {
+                speed_kmh: self.speed_kmh,
+                record: self.record,
+                name: self.eval.record_name(self.record),
+                pga_gal,
+                message,
+            })?;
+        self.simulations += 1;
+        self.done.push((pga_gal, grid, i));
+        Ok(i)
+    }
 }
 
 fn one_job(
     eval: &dyn Evaluator,
     s: &SweepSettings,
+    strategy: Strategy,
     speed_kmh: f64,
     record: usize,
-) -> Result<(Critical, Vec<RunRecord>), SweepError> {
+    quiet: Indices,
+) -> Result<(Critical, Vec<RunRecord>, usize), SweepError> {
     let limits = &s.limits;
-    let mut runs = Vec::new();
-    let call = |pga_gal: f64, grid: bool, runs: &mut Vec<RunRecord>| {
-        eval.evaluate(speed_kmh, record, pga_gal)
-            .inspect(|&indices| {
-                runs.push(RunRecord {
-                    speed_kmh,
-                    record,
-                    pga_gal,
-                    grid,
-                    indices,
-                })
-            })
-            .map_err(|message| SweepError::Run {
-                speed_kmh,
-                record,
-                name: eval.record_name(record),
-                pga_gal,
-                message,
-            })
+    let grid = &s.pga_grid_gal;
+    let top = grid.len() - 1;
+    let mut pts = Points {
+        eval,
+        speed_kmh,
+        record,
+        done: vec![(grid[0], true, quiet)],
+        simulations: 0,
     };
-    let mut per: [Option<f64>; 3] = [None; 3];
-    let mut non_monotone = Vec::new();
-    let mut prev: Option<(f64, Indices)> = None;
-    // The bracket of the first crossing of any criterion: (last safe pga, its max utilisation,
-    // first failing pga, its max utilisation).
-    let mut bracket: Option<(f64, f64, f64, f64)> = None;
-    for &pga in &s.pga_grid_gal {
-        let idx = call(pga, true, &mut runs)?;
-        for (c, crit) in CRITERIA.iter().enumerate() {
-            let u = crit.utilisation(&idx, limits);
-            if let Some((p0, i0)) = prev {
-                let u0 = crit.utilisation(&i0, limits);
-                // Allow 1 % of noise before calling a decrease non-monotone.
-                if u < u0 * 0.99 && !non_monotone.contains(crit) {
-                    non_monotone.push(*crit);
-                }
-                if per[c].is_none() && u >= 1.0 {
-                    per[c] = Some(interpolate(p0, u0, pga, u));
-                }
-            } else if u >= 1.0 {
-                per[c] = Some(pga);
-            }
+    // Utilisation of criterion `c` at grid point `g`, evaluating it if needed.
+    let u_at = |pts: &mut Points<'_>, c: Criterion, g: usize| -> Result<f64, SweepError> {
+        Ok(c.utilisation(&pts.at(grid[g], true)?, limits))
+    };
+    if strategy == Strategy::FullScan {
+        for &pga in &grid[1..] {
+            pts.at(pga, true)?;
         }
-        let umax = max_utilisation(&idx, limits);
-        if bracket.is_none() && umax >= 1.0 {
-            let (p0, u0) = prev.map_or((pga, umax), |(p, i)| (p, max_utilisation(&i, limits)));
-            bracket = Some((p0, u0, pga, umax));
-        }
-        prev = Some((pga, idx));
-        if per.iter().all(Option::is_some) {
-            break;
-        }
+    } else {
+        pts.at(grid[top], true)?;
     }
-    let envelope_gal = bracket.map(|(mut lo, mut u_lo, mut hi, mut u_hi)| {
-        if lo < hi {
-            for _ in 0..s.bisection_steps {
-                let mid = 0.5 * (lo + hi);
-                match call(mid, false, &mut runs) {
-                    Ok(i) => {
-                        let u = max_utilisation(&i, limits);
-                        if u >= 1.0 {
+    let mut per: [Option<f64>; 3] = [None; 3];
+    for (c, crit) in CRITERIA.iter().enumerate() {
+        // The first grid point at which the limit is reached.
+        let first = match strategy {
+            Strategy::FullScan => {
+                let mut f = None;
+                for g in 0..=top {
+                    if u_at(&mut pts, *crit, g)? >= 1.0 {
+                        f = Some(g);
+                        break;
+                    }
+                }
+                f
+            }
+            Strategy::Bisect => {
+                if u_at(&mut pts, *crit, 0)? >= 1.0 {
+                    Some(0)
+                } else if u_at(&mut pts, *crit, top)? < 1.0 {
+                    None
+                } else {
+                    // Start from what other criteria already evaluated: the lowest failing grid
+                    // point, and the highest safe one below it.
+                    let grid_u: Vec<(usize, f64)> = (0..=top)
+                        .filter_map(|g| {
+                            pts.done
+                                .iter()
+                                .find(|(p, _, _)| *p == grid[g])
+                                .map(|(_, _, i)| (g, crit.utilisation(i, limits)))
+                        })
+                        .collect();
+                    let mut hi = grid_u
+                        .iter()
+                        .find(|(_, u)| *u >= 1.0)
+                        .map_or(top, |(g, _)| *g);
+                    let mut lo = grid_u
+                        .iter()
+                        .filter(|(g, u)| *g < hi && *u < 1.0)
+                        .map(|(g, _)| *g)
+                        .max()
+                        .unwrap_or(0);
+                    while hi - lo > 1 {
+                        let mid = (lo + hi) / 2;
+                        if u_at(&mut pts, *crit, mid)? >= 1.0 {
                             hi = mid;
-                            u_hi = u;
                         } else {
                             lo = mid;
-                            u_lo = u;
                         }
                     }
-                    Err(_) => break,
+                    Some(hi)
                 }
             }
-            interpolate(lo, u_lo, hi, u_hi)
-        } else {
-            hi
-        }
-    });
+        };
+        per[c] = match first {
+            None => None,
+            Some(0) => Some(grid[0]),
+            Some(g) => {
+                let (mut lo, mut hi) = (grid[g - 1], grid[g]);
+                let mut u_lo = u_at(&mut pts, *crit, g - 1)?;
+                let mut u_hi = u_at(&mut pts, *crit, g)?;
+                for _ in 0..s.bisection_steps {
+                    let mid = 0.5 * (lo + hi);
+                    let u = crit.utilisation(&pts.at(mid, false)?, limits);
+                    if u >= 1.0 {
+                        hi = mid;
+                        u_hi = u;
+                    } else {
+                        lo = mid;
+                        u_lo = u;
+                    }
+                }
+                Some(interpolate(lo, u_lo, hi, u_hi))
+            }
+        };
+    }
+    let envelope_gal = per.iter().flatten().copied().reduce(f64::min);
+    // Non-monotone: a fall of more than 1 % between evaluated grid points.
+    let mut on_grid: Vec<(f64, Indices)> = pts
+        .done
+        .iter()
+        .filter(|(_, g, _)| *g)
+        .map(|&(p, _, i)| (p, i))
+        .collect();
+    on_grid.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let non_monotone = CRITERIA
+        .iter()
+        .copied()
+        .filter(|c| {
+            on_grid.windows(2).any(|w| {
+                c.utilisation(&w[1].1, limits) < c.utilisation(&w[0].1, limits) * 0.99
+            })
+        })
+        .collect();
+    let runs = pts
+        .done
+        .iter()
+        .map(|&(pga_gal, grid, indices)| RunRecord {
+            speed_kmh,
+            record,
+            pga_gal,
+            grid,
+            indices,
+        })
+        .collect();
     Ok((
         Critical {
             speed_kmh,
@@ -331,14 +559,8 @@ fn one_job(
             non_monotone,
         },
         runs,
+        pts.simulations,
     ))
-}
-
-fn max_utilisation(i: &Indices, l: &Limits) -> f64 {
-    CRITERIA
-        .iter()
-        .map(|c| c.utilisation(i, l))
-        .fold(0.0, f64::max)
 }
 
 /// The PGA where utilisation reaches 1 on the line between two points (clamped to the bracket).
@@ -347,6 +569,28 @@ fn interpolate(p0: f64, u0: f64, p1: f64, u1: f64) -> f64 {
         return p1;
     }
     (p0 + (1.0 - u0) / (u1 - u0) * (p1 - p0)).clamp(p0, p1)
+}
+
+/// The part of a ground motion that can act on the train: from the 5 % to the 95 % Arias time
+/// (Trifunac & Brady 1975 significant duration), in record time, s. `None` for a record without
+/// energy.
+pub fn strong_motion_window(accel_gal: &[f64], dt_s: f64) -> Option<(f64, f64)> {
+    let total: f64 = accel_gal.iter().map(|a| a * a).sum();
+    if !(total > 0.0 && total.is_finite()) {
+        return None;
+    }
+    let (mut sum, mut t5) = (0.0, None);
+    for (k, a) in accel_gal.iter().enumerate() {
+        sum += a * a;
+        let t = k as f64 * dt_s;
+        if t5.is_none() && sum >= 0.05 * total {
+            t5 = Some(t);
+        }
+        if sum >= 0.95 * total {
+            return t5.map(|t5| (t5, t));
+        }
+    }
+    None
 }
 
 #[cfg(test)]
@@ -423,7 +667,9 @@ mod tests {
             speeds_kmh: vec![0.0],
             ..SweepSettings::paper()
         };
-        let r = run(&Bump, &s, &|_, _| {}).unwrap();
+        // The full scan sees every grid point; bracketing assumes rising indices and is checked
+        // against the full scan on the simulator (tests/eat_sweep.rs).
+        let r = run_with(&Bump, &s, Strategy::FullScan, &|_, _| {}).unwrap();
         let c = &r.critical[0];
         // 0.15·exp(−((p−100)/30)²) = 0.10 at p = 100 − 30·sqrt(ln 1.5) ≈ 80.9 Gal; bisection (4 steps)
         // then linear interpolation: within 1 Gal.
@@ -433,15 +679,65 @@ mod tests {
         assert_eq!(c.non_monotone, vec![Criterion::BodyAcc]);
     }
 
+    /// Rising indices: bracketing gives the full scan's bits with fewer runs.
     #[test]
-    fn result_is_independent_of_thread_count() {
+    fn bisection_gives_the_full_scan_result_with_fewer_runs() {
         let s = SweepSettings::paper();
-        let one = rayon::ThreadPoolBuilder::new()
-            .num_threads(1)
-            .build()
-            .unwrap();
-        let a = one.install(|| run(&Linear, &s, &|_, _| {}).unwrap());
-        let b = run(&Linear, &s, &|_, _| {}).unwrap();
-        assert_eq!(a, b);
+        let fast = run(&Linear, &s, &|_, _| {}).unwrap();
+        let full = run_with(&Linear, &s, Strategy::FullScan, &|_, _| {}).unwrap();
+        assert_eq!(fast.critical, full.critical);
+        assert!(
+            fast.simulations < full.simulations,
+            "{} vs {}",
+            fast.simulations,
+            full.simulations
+        );
+    }
+
+    /// Nothing reaches its limit: the shared PGA-0 run and one run at the grid top per job.
+    #[test]
+    fn a_criterion_not_reached_at_the_top_needs_one_run() {
+        let s = SweepSettings {
+            limits: Limits {
+                qp: 100.0,
+                lateral_force_kn: 1e4,
+                body_lat_acc_g: 100.0,
+            },
+            ..SweepSettings::paper()
+        };
+        let r = run(&Linear, &s, &|_, _| {}).unwrap();
+        let speeds = s.speeds_kmh.len();
+        assert_eq!(r.simulations, speeds + speeds * Linear.records());
+        assert!(r.critical.iter().all(|c| c.envelope_gal.is_none()));
+    }
+
+    /// Shards in any split and order assemble to the one-run result.
+    #[test]
+    fn shards_assemble_to_the_single_run() {
+        let s = SweepSettings::paper();
+        let one = run(&Linear, &s, &|_, _| {}).unwrap();
+        let total = job_count(&Linear, &s).unwrap();
+        let mut parts = Vec::new();
+        for k in (0..3).rev() {
+            let jobs = shard_jobs(total, k, 3);
+            parts.extend(run_jobs(&Linear, &s, Strategy::Bisect, &jobs, &|_, _| {}).unwrap());
+        }
+        assert_eq!(assemble(&Linear, &s, parts.clone()).unwrap(), one);
+        parts.pop();
+        assert!(matches!(
+            assemble(&Linear, &s, parts),
+            Err(SweepError::Shards(_))
+        ));
+    }
+
+    /// Constant amplitude: Arias intensity grows linearly, so the 5 % and 95 % times are 5 % and
+    /// 95 % of the duration (to one sample).
+    #[test]
+    fn strong_motion_window_of_constant_amplitude() {
+        let a: Vec<f64> = (0..=1000).map(|k| if k % 2 == 0 { 50.0 } else { -50.0 }).collect();
+        let (t5, t95) = strong_motion_window(&a, 0.01).unwrap();
+        assert!((t5 - 0.5).abs() <= 0.011, "{t5}");
+        assert!((t95 - 9.5).abs() <= 0.011, "{t95}");
+        assert_eq!(strong_motion_window(&[0.0; 10], 0.01), None);
     }
 }
