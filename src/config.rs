@@ -1,8 +1,13 @@
-//! The configuration: raw TOML (serde, `deny_unknown_fields`) turned into a validated, typed [`Config`]
-//! by one function, [`Config::from_toml`]. Every error names the file, the line and the key.
+//! The configuration: raw TOML (serde, `deny_unknown_fields`) turned into a validated, typed config
+//! by one function. Every error names the file, the line and the key.
 //!
 //! Two stages, as in ripgrep's low-level/high-level arguments: [`raw`] mirrors the file exactly, and
-//! [`Config`] holds only values that passed validation, with units in the field names.
+//! [`ParsedConfig`] holds only values that passed validation, with units in the field names and
+//! paths resolved against the file's directory. Parsing is pure: it reads the file and nothing
+//! else — in particular it never runs the EAT sweep nor writes sim-cache. A [`Config`] is a
+//! [`ParsedConfig`] with its EAT(V) table resolved: at once for `eat.source = "paper"` or
+//! `"table"`; for `"simulate"` by `railquake::pipeline::resolve` (cache policy, sweep) or, read-only,
+//! by [`Config::from_toml`] and its friends.
 
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -52,6 +57,18 @@ pub enum ConfigError {
         file: String,
         /// What failed.
         message: String,
+    },
+    /// `eat.source = "simulate"` and sim-cache has no entry: the table must be computed first.
+    #[error(
+        "{file}: the simulated EAT(V) table is not in sim-cache ({path}); compute it with `{command}`"
+    )]
+    NotComputed {
+        /// The file name.
+        file: String,
+        /// The cache file that would hold it.
+        path: PathBuf,
+        /// The command that computes it.
+        command: String,
     },
     /// A value parsed but is not acceptable.
     #[error("{file}:{line}:{column}: `{key}` {message}")]
@@ -442,7 +459,7 @@ pub struct SimulateInfo {
     pub cache_file: PathBuf,
 }
 
-/// What a config's EAT table comes from, unresolved (see [`Config::eat_spec`]).
+/// What a config's EAT table comes from, unresolved (see [`ParsedConfig::eat_spec`]).
 #[derive(Debug, Clone)]
 pub enum EatSpec {
     /// `eat.source = "simulate"`: the spec to resolve.
@@ -491,14 +508,25 @@ pub struct Config {
     pub can_output: Option<CanOutputConfig>,
 }
 
-impl Config {
+/// A validated config whose EAT(V) table is not resolved yet: what parsing gives. Pure — building
+/// one reads the config file and nothing else.
+#[derive(Debug, Clone)]
+pub struct ParsedConfig {
+    /// Every setting; for `eat.source = "simulate"` its `eat` is a placeholder that is never handed
+    /// out (it is replaced by [`ParsedConfig::with_simulated_table`]).
+    config: Config,
+    /// The simulation spec for `eat.source = "simulate"`.
+    simulate: Option<Box<crate::eat::simulate::SimulateSpec>>,
+}
+
+impl ParsedConfig {
     /// The embedded default configuration.
-    pub fn embedded_default() -> Result<Config, ConfigError> {
-        Config::from_toml(DEFAULT_CONFIG_TOML, DEFAULT_CONFIG_NAME)
+    pub fn embedded_default() -> Result<ParsedConfig, ConfigError> {
+        ParsedConfig::from_toml(DEFAULT_CONFIG_TOML, DEFAULT_CONFIG_NAME)
     }
 
     /// Reads and validates a configuration file. Relative paths in it are relative to its directory.
-    pub fn from_file(path: &Path) -> Result<Config, ConfigError> {
+    pub fn from_file(path: &Path) -> Result<ParsedConfig, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
             path: path.to_owned(),
             source,
@@ -511,76 +539,207 @@ impl Config {
             text: &text,
             file: &path.display().to_string(),
             base,
-            eat_override: None,
-            resolve_eat: true,
+            check_motion_files: true,
         }
         .run()
+    }
+
+    /// A config file, or the embedded default for `None`.
+    pub fn load(path: Option<&Path>) -> Result<ParsedConfig, ConfigError> {
+        match path {
+            Some(p) => ParsedConfig::from_file(p),
+            None => ParsedConfig::embedded_default(),
+        }
     }
 
     /// Parses and validates TOML text; `file` names it in errors; relative paths are relative to the
     /// working directory.
-    pub fn from_toml(text: &str, file: &str) -> Result<Config, ConfigError> {
+    pub fn from_toml(text: &str, file: &str) -> Result<ParsedConfig, ConfigError> {
         Validator {
             text,
             file,
             base: Path::new("."),
-            eat_override: None,
-            resolve_eat: true,
+            check_motion_files: true,
         }
         .run()
     }
 
+    /// Like [`ParsedConfig::from_toml`] for a config recorded with its table (an episode): the
+    /// ground-motion files need not exist, since the table is never recomputed.
+    pub fn from_recorded_toml(text: &str, file: &str) -> Result<ParsedConfig, ConfigError> {
+        Validator {
+            text,
+            file,
+            base: Path::new("."),
+            check_motion_files: false,
+        }
+        .run()
+    }
+
+    /// Where the config came from.
+    pub fn source_name(&self) -> &str {
+        &self.config.source_name
+    }
+
+    /// The iceoryx2 settings.
+    pub fn iceoryx2(&self) -> &Iceoryx2Config {
+        &self.config.iceoryx2
+    }
+
+    /// The input adapters.
+    pub fn inputs(&self) -> &[InputConfig] {
+        &self.config.inputs
+    }
+
+    /// The alarm settings (levels are given as fractions of EAT(V) or in Gal).
+    pub fn alarm(&self) -> &AlarmConfig {
+        &self.config.alarm
+    }
+
+    /// Line maximum speed, km/h.
+    pub fn line_max_speed_kmh(&self) -> f64 {
+        self.config.line_max_speed_kmh
+    }
+
+    /// The simulation spec, for `eat.source = "simulate"`.
+    pub fn simulate_spec(&self) -> Option<&crate::eat::simulate::SimulateSpec> {
+        self.simulate.as_deref()
+    }
+
+    /// What the table is computed from.
+    pub fn eat_spec(&self) -> EatSpec {
+        match &self.simulate {
+            Some(spec) => EatSpec::Simulate(spec.clone()),
+            None => EatSpec::Other(self.config.eat.provenance().source),
+        }
+    }
+
+    /// The config, when its table needs no resolution (`paper` or `table`); otherwise itself back.
+    pub fn into_config(self) -> Result<Config, ParsedConfig> {
+        if self.simulate.is_some() {
+            Err(self)
+        } else {
+            Ok(self.config)
+        }
+    }
+
+    /// The config with a simulated table (for `eat.source = "simulate"`; other sources keep theirs).
+    pub fn with_simulated_table(self, table: EatTable, info: SimulateInfo) -> Config {
+        let mut config = self.config;
+        if self.simulate.is_some() {
+            config.eat = table;
+            config.eat_simulate = Some(info);
+        }
+        config
+    }
+
+    /// The config with a recorded table (an episode's), whatever the source says: a replay uses
+    /// exactly the recorded thresholds and never recomputes.
+    pub fn with_recorded_table(self, table: EatTable) -> Config {
+        let mut config = self.config;
+        if let Some(spec) = self.simulate {
+            let key = table.provenance().cache_key.clone().unwrap_or_default();
+            config.eat_simulate = Some(SimulateInfo {
+                cache_file: crate::eat::cache::path_of(&spec.cache_dir, &key),
+                spec: *spec,
+                cache_key: key,
+                cache: "recorded".into(),
+            });
+        }
+        config.eat = table;
+        config
+    }
+
+    /// The config with its table from sim-cache or the built-in entry, never computed; a miss is
+    /// [`ConfigError::NotComputed`].
+    pub fn resolve_cached(self) -> Result<Config, ConfigError> {
+        use crate::eat::simulate::{self, Found};
+        let Some(spec) = self.simulate.clone() else {
+            return Ok(self.config);
+        };
+        let fail = |message: String| ConfigError::Simulate {
+            file: self.config.source_name.clone(),
+            message,
+        };
+        match simulate::lookup(&spec).map_err(|e| fail(e.to_string()))? {
+            Found::Hit(r) => {
+                let info = SimulateInfo {
+                    spec: *spec,
+                    cache_key: r.key.clone(),
+                    cache: "hit".into(),
+                    cache_file: r.path.clone(),
+                };
+                Ok(self.with_simulated_table(r.table, info))
+            }
+            Found::Miss(m) => Err(ConfigError::NotComputed {
+                command: compute_command(&self.config.source_name),
+                file: self.config.source_name,
+                path: m.path,
+            }),
+        }
+    }
+
+    /// The settings as text, without the table (for `check-config` before the table exists).
+    pub fn describe_settings(&self) -> String {
+        self.config.settings_text()
+    }
+
+    /// The settings as JSON, with `eat` describing the spec instead of a table.
+    pub fn to_json(&self) -> serde_json::Value {
+        let mut v = self.config.to_json();
+        if let (Some(spec), Some(obj)) = (&self.simulate, v.as_object_mut()) {
+            obj.insert(
+                "eat".into(),
+                serde_json::json!({"source": "simulate", "simulate": spec, "cache": "not resolved"}),
+            );
+        }
+        v
+    }
+}
+
+/// The command that computes a config's simulated table.
+pub fn compute_command(source_name: &str) -> String {
+    if source_name == DEFAULT_CONFIG_NAME {
+        "railquake simulate eat".to_owned()
+    } else {
+        format!("railquake simulate eat --config {source_name}")
+    }
+}
+
+impl Config {
+    /// The embedded default configuration, its table from the built-in sim-cache entry.
+    pub fn embedded_default() -> Result<Config, ConfigError> {
+        ParsedConfig::embedded_default()?.resolve_cached()
+    }
+
+    /// Reads and validates a configuration file ([`ParsedConfig::from_file`]) and takes its table
+    /// from sim-cache without computing it ([`ParsedConfig::resolve_cached`]).
+    pub fn from_file(path: &Path) -> Result<Config, ConfigError> {
+        ParsedConfig::from_file(path)?.resolve_cached()
+    }
+
+    /// Parses and validates TOML text ([`ParsedConfig::from_toml`]), its table from sim-cache
+    /// without computing it; `file` names it in errors; relative paths are relative to the working
+    /// directory.
+    pub fn from_toml(text: &str, file: &str) -> Result<Config, ConfigError> {
+        ParsedConfig::from_toml(text, file)?.resolve_cached()
+    }
+
     /// Like [`Config::from_toml`], but with the EAT table given (a recorded episode's table), so
-    /// that a replay uses exactly the thresholds of the recording and never recomputes.
+    /// that a replay uses exactly the thresholds of the recording and never recomputes (nor needs
+    /// the ground-motion files).
     pub fn from_toml_with_eat(
         text: &str,
         file: &str,
         eat: EatTable,
     ) -> Result<Config, ConfigError> {
-        Validator {
-            text,
-            file,
-            base: Path::new("."),
-            eat_override: Some(eat),
-            resolve_eat: true,
-        }
-        .run()
+        Ok(ParsedConfig::from_recorded_toml(text, file)?.with_recorded_table(eat))
     }
 
     /// Validates a config (a file, or the embedded default for `None`) without resolving its EAT
-    /// table, and returns what the table would be computed from: for `railquake simulate eat`, which
-    /// resolves it itself (with a progress bar, or forced).
+    /// table, and returns what the table would be computed from.
     pub fn eat_spec(path: Option<&Path>) -> Result<EatSpec, ConfigError> {
-        let (text, file, base) = match path {
-            Some(p) => (
-                std::fs::read_to_string(p).map_err(|source| ConfigError::Read {
-                    path: p.to_owned(),
-                    source,
-                })?,
-                p.display().to_string(),
-                p.parent()
-                    .filter(|d| !d.as_os_str().is_empty())
-                    .unwrap_or(Path::new("."))
-                    .to_owned(),
-            ),
-            None => (
-                DEFAULT_CONFIG_TOML.to_owned(),
-                DEFAULT_CONFIG_NAME.to_owned(),
-                PathBuf::from("."),
-            ),
-        };
-        let config = Validator {
-            text: &text,
-            file: &file,
-            base: &base,
-            eat_override: None,
-            resolve_eat: false,
-        }
-        .run()?;
-        Ok(match config.eat_simulate {
-            Some(info) => EatSpec::Simulate(Box::new(info.spec)),
-            None => EatSpec::Other(config.eat.provenance().source),
-        })
+        Ok(ParsedConfig::load(path)?.eat_spec())
     }
 
     /// Number of configured sensors (n of k-out-of-n).
@@ -623,6 +782,21 @@ impl Config {
 
 impl fmt::Display for Config {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.settings_text())?;
+        write!(f, "{}", self.eat)
+    }
+}
+
+impl Config {
+    /// Every setting but the table, one line each.
+    fn settings_text(&self) -> String {
+        let mut s = String::new();
+        // Writing into a String cannot fail.
+        let _ = self.write_settings(&mut s);
+        s
+    }
+
+    fn write_settings(&self, f: &mut dyn fmt::Write) -> fmt::Result {
         writeln!(
             f,
             "config        {} (hash {:016x})",
@@ -695,7 +869,7 @@ impl fmt::Display for Config {
                 o.iface, o.ids.brake_alarm_id, o.ids.heartbeat_id
             )?;
         }
-        write!(f, "{}", self.eat)
+        Ok(())
     }
 }
 
@@ -779,16 +953,13 @@ struct Validator<'a> {
     file: &'a str,
     /// Directory relative paths are resolved against.
     base: &'a Path,
-    /// A table to use instead of computing one.
-    eat_override: Option<EatTable>,
-    /// Whether `eat.source = "simulate"` is resolved (cache or simulator). When false the spec is
-    /// validated and the table left as a placeholder; only [`Config::eat_spec`] uses that, and it
-    /// never hands the placeholder out.
-    resolve_eat: bool,
+    /// Whether the ground-motion files of `eat.source = "simulate"` must exist (not for a recorded
+    /// config, whose table is never recomputed).
+    check_motion_files: bool,
 }
 
 impl Validator<'_> {
-    fn run(self) -> Result<Config, ConfigError> {
+    fn run(self) -> Result<ParsedConfig, ConfigError> {
         let raw: raw::File =
             toml::from_str(self.text).map_err(|e| parse_error(self.text, self.file, &e))?;
         self.validate(raw)
@@ -891,7 +1062,7 @@ impl Validator<'_> {
         u32::try_from(value).map_err(|_| self.err(path, format!("is {value}; out of range")))
     }
 
-    fn validate(&self, raw: raw::File) -> Result<Config, ConfigError> {
+    fn validate(&self, raw: raw::File) -> Result<ParsedConfig, ConfigError> {
         use Seg::{Index, Key};
         let site = &raw.site;
         let line_max_speed_kmh = self.range(
@@ -911,7 +1082,7 @@ impl Validator<'_> {
             "km/h (at least the line maximum)",
         )?;
 
-        let (eat, eat_simulate) = self.eat(&raw.eat)?;
+        let (eat, simulate) = self.eat(&raw.eat)?;
 
         let a = &raw.alarm;
         let metric = match a.metric.as_str() {
@@ -1306,7 +1477,7 @@ impl Validator<'_> {
             None => None,
         };
 
-        Ok(Config {
+        let config = Config {
             source_name: self.file.to_owned(),
             text: self.text.to_owned(),
             config_hash: hash64(self.text.as_bytes()),
@@ -1314,7 +1485,7 @@ impl Validator<'_> {
             line_max_speed_kmh,
             absurd_speed_kmh,
             eat,
-            eat_simulate,
+            eat_simulate: None,
             alarm,
             vote_k,
             sensors,
@@ -1324,6 +1495,10 @@ impl Validator<'_> {
             heartbeat_interval_ms,
             inputs,
             can_output,
+        };
+        Ok(ParsedConfig {
+            config,
+            simulate: simulate.map(Box::new),
         })
     }
 
@@ -1352,7 +1527,11 @@ impl Validator<'_> {
         Ok(ids)
     }
 
-    fn eat(&self, e: &raw::Eat) -> Result<(EatTable, Option<SimulateInfo>), ConfigError> {
+    /// The table (a placeholder for `simulate`) and the simulation spec.
+    fn eat(
+        &self,
+        e: &raw::Eat,
+    ) -> Result<(EatTable, Option<crate::eat::simulate::SimulateSpec>), ConfigError> {
         use Seg::{Index, Key};
         let sim_keys_given = e.model_dir.is_some()
             || e.cache_dir.is_some()
@@ -1399,7 +1578,7 @@ impl Validator<'_> {
                         self.err(&path, err.to_string())
                     })
             }
-            "simulate" => self.simulate(e),
+            "simulate" => Ok((EatTable::paper(), Some(self.simulate(e)?))),
             other => Err(self.err(
                 &[Key("eat"), Key("source")],
                 format!("is {other:?}; expected \"paper\", \"table\" or \"simulate\""),
@@ -1407,9 +1586,9 @@ impl Validator<'_> {
         }
     }
 
-    /// `eat.source = "simulate"`: the spec from the keys (the paper's grid by default), then the
-    /// table from sim-cache or the simulator.
-    fn simulate(&self, e: &raw::Eat) -> Result<(EatTable, Option<SimulateInfo>), ConfigError> {
+    /// `eat.source = "simulate"`: the spec from the keys (the paper's grid by default), paths
+    /// resolved and the ground-motion files checked; nothing is computed.
+    fn simulate(&self, e: &raw::Eat) -> Result<crate::eat::simulate::SimulateSpec, ConfigError> {
         use crate::eat::derive::Simplify;
         use crate::eat::simulate::{self, MotionSpec, SimulateSpec};
         use crate::sim::sweep::{Limits, SweepSettings};
@@ -1533,67 +1712,25 @@ impl Validator<'_> {
             },
         };
         simulate::rebase(&mut spec, self.base);
-        for (i, m) in spec.motions.iter().enumerate() {
-            if let MotionSpec::File {
-                horizontal,
-                vertical,
-            } = m
-            {
-                for p in std::iter::once(horizontal).chain(vertical) {
-                    if !p.is_file() {
-                        return Err(self.err(
-                            &[Key("eat"), Key("motions"), Index(i)],
-                            format!("names {}, which is not a readable file", p.display()),
-                        ));
+        if self.check_motion_files {
+            for (i, m) in spec.motions.iter().enumerate() {
+                if let MotionSpec::File {
+                    horizontal,
+                    vertical,
+                } = m
+                {
+                    for p in std::iter::once(horizontal).chain(vertical) {
+                        if !p.is_file() {
+                            return Err(self.err(
+                                &[Key("eat"), Key("motions"), Index(i)],
+                                format!("names {}, which is not a readable file", p.display()),
+                            ));
+                        }
                     }
                 }
             }
         }
-        let fail = |message: String| ConfigError::Simulate {
-            file: self.file.to_owned(),
-            message,
-        };
-        if let Some(table) = &self.eat_override {
-            let key = table.provenance().cache_key.clone().unwrap_or_default();
-            let cache_file = crate::eat::cache::path_of(&spec.cache_dir, &key);
-            let info = SimulateInfo {
-                spec,
-                cache_key: key,
-                cache: "recorded".into(),
-                cache_file,
-            };
-            return Ok((table.clone(), Some(info)));
-        }
-        if !self.resolve_eat {
-            // Config::eat_spec keeps only the spec; this table is never used.
-            let info = SimulateInfo {
-                spec,
-                cache_key: String::new(),
-                cache: "not resolved".into(),
-                cache_file: PathBuf::new(),
-            };
-            return Ok((EatTable::paper(), Some(info)));
-        }
-        let last = std::sync::atomic::AtomicUsize::new(0);
-        let progress = |done: usize, total: usize| {
-            let decile = done * 10 / total.max(1);
-            if last.fetch_max(decile, std::sync::atomic::Ordering::Relaxed) < decile {
-                tracing::info!(done, total, "EAT sweep progress");
-            }
-        };
-        let r = simulate::resolve(&spec, &progress).map_err(|e| fail(e.to_string()))?;
-        let cache = match &r.cache {
-            simulate::CacheStatus::Hit => "hit".to_owned(),
-            simulate::CacheStatus::Miss(None) => "miss".to_owned(),
-            simulate::CacheStatus::Miss(Some(why)) => format!("miss (recomputed: {why})"),
-        };
-        let info = SimulateInfo {
-            spec,
-            cache_key: r.key,
-            cache,
-            cache_file: r.path,
-        };
-        Ok((r.table, Some(info)))
+        Ok(spec)
     }
 }
 

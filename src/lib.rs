@@ -9,6 +9,7 @@ pub mod config;
 pub mod demo;
 pub mod eat;
 pub mod io;
+pub mod pipeline;
 pub mod record;
 pub mod replay;
 pub mod service;

@@ -1,5 +1,11 @@
 //! The `railquake` command line: parses arguments, sets up logging, calls the library, maps errors to
-//! exit codes (0 ok, 2 bad usage or config, 1 runtime failure).
+//! exit codes (0 ok, 2 bad usage or config, 1 runtime failure, 3 from `check-config`: valid, but the
+//! simulated EAT(V) table is not in sim-cache).
+//!
+//! A config is parsed (pure: every config error is reported here, before anything is computed),
+//! then its EAT(V) table is resolved by `railquake::pipeline::resolve` only where it is needed:
+//! `run`, `demo`, `check-config` (read-only unless `--compute`) and `simulate eat`. `reset`,
+//! `replay` and `inspect` never resolve it.
 
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -7,7 +13,8 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
-use railquake::config::Config;
+use railquake::config::{Config, ParsedConfig};
+use railquake::pipeline::{self, CachePolicy, Resolution};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -67,16 +74,41 @@ enum Command {
         #[command(flatten)]
         config: ConfigArg,
     },
-    /// Simulate the train–track–bridge system (bridge modes, one run, track irregularity).
-    Simulate(railquake::sim::cli::SimulateArgs),
-    /// Validate a config and print what it resolves to, with the EAT(V) table in use.
+    /// Simulate the train–track–bridge system (bridge modes, one run, track irregularity, EAT(V)).
+    Simulate(SimulateArgs),
+    /// Validate a config and print what it resolves to, with the EAT(V) table in use. A simulated
+    /// table is only looked up in sim-cache: on a miss this says so and exits with status 3 (the
+    /// config is valid; `run` would compute the table at start-up), unless `--compute`.
     CheckConfig {
         #[command(flatten)]
         config: ConfigArg,
         /// Print JSON.
         #[arg(long)]
         json: bool,
+        /// Compute and store a simulated table that is not in sim-cache (minutes).
+        #[arg(long)]
+        compute: bool,
     },
+}
+
+/// `railquake simulate`: the simulator's own subcommands, and `eat`.
+#[derive(Debug, Args)]
+struct SimulateArgs {
+    /// Directory of the model files (vehicle.toml, bridge.toml, track.toml, simulation.toml,
+    /// ground_motion.toml).
+    #[arg(long, default_value = "config/model", global = true)]
+    model: PathBuf,
+    #[command(subcommand)]
+    command: SimulateCommand,
+}
+
+#[derive(Debug, Subcommand)]
+enum SimulateCommand {
+    /// Compute (or load from sim-cache) the config's EAT(V) and print it; optionally write a report
+    /// with plots, or compute one shard of it / merge shards.
+    Eat(railquake::pipeline::cli::EatArgs),
+    #[command(flatten)]
+    Sim(railquake::sim::cli::SimulateCommand),
 }
 
 /// An error with the exit code it maps to.
@@ -101,12 +133,22 @@ fn usage(error: impl Into<anyhow::Error>) -> Failure {
     }
 }
 
+/// The config, parsed and validated (pure).
+fn parse_config(arg: &ConfigArg) -> Result<ParsedConfig, Failure> {
+    ParsedConfig::load(arg.config.as_deref()).map_err(usage)
+}
+
+/// The config with its EAT(V) table (computed and cached on a sim-cache miss).
 fn load_config(arg: &ConfigArg) -> Result<Config, Failure> {
-    match &arg.config {
-        Some(p) => Config::from_file(p),
-        None => Config::embedded_default(),
+    let parsed = parse_config(arg)?;
+    pipeline::resolve_for_run(parsed).map_err(resolve_failure)
+}
+
+fn resolve_failure(e: pipeline::ResolveError) -> Failure {
+    Failure {
+        code: e.exit_code(),
+        error: e.into(),
     }
-    .map_err(usage)
 }
 
 fn init_tracing() {
@@ -216,28 +258,86 @@ fn real_main(cli: Cli) -> Result<(), Failure> {
             }
         }
         Command::Reset { config } => {
-            let cfg = load_config(&config)?;
-            railquake::service::send_reset(&cfg.iceoryx2.service_prefix)
-                .context("sending reset")?;
-            println!("reset sent to {}/reset", cfg.iceoryx2.service_prefix);
+            let cfg = parse_config(&config)?;
+            let prefix = &cfg.iceoryx2().service_prefix;
+            railquake::service::send_reset(prefix).context("sending reset")?;
+            println!("reset sent to {prefix}/reset");
             Ok(())
         }
-        Command::Simulate(args) => {
+        Command::Simulate(SimulateArgs { model, command }) => {
             let mut out = std::io::stdout().lock();
-            railquake::sim::cli::run(&args, &mut out).map_err(|e| Failure {
+            let r = match command {
+                SimulateCommand::Eat(a) => railquake::pipeline::cli::run_eat(&a, &mut out),
+                SimulateCommand::Sim(command) => railquake::sim::cli::run(
+                    &railquake::sim::cli::SimulateArgs { model, command },
+                    &mut out,
+                ),
+            };
+            r.map_err(|e| Failure {
                 code: u8::try_from(e.exit_code()).unwrap_or(1),
                 error: e.into(),
             })
         }
-        Command::CheckConfig { config, json } => {
-            let cfg = load_config(&config)?;
-            if json {
-                println!("{}", cfg.to_json());
-            } else {
-                print!("{cfg}");
-            }
+        Command::CheckConfig {
+            config,
+            json,
+            compute,
+        } => check_config(&config, json, compute),
+    }
+}
+
+/// `check-config`: every config error first (exit 2), then the table from sim-cache; a miss is
+/// reported with the command that computes it (exit 3) unless `--compute`.
+fn check_config(config: &ConfigArg, json: bool, compute: bool) -> Result<(), Failure> {
+    let parsed = parse_config(config)?;
+    if compute {
+        let cfg = pipeline::resolve_for_run(parsed).map_err(resolve_failure)?;
+        print_config(&cfg, json);
+        return Ok(());
+    }
+    match pipeline::resolve(parsed, &CachePolicy::ReadOnly, &|_, _| {}).map_err(resolve_failure)? {
+        Resolution::Ready { config, .. } => {
+            print_config(&config, json);
             Ok(())
         }
+        Resolution::NotComputed { parsed, miss } => {
+            let command = railquake::config::compute_command(parsed.source_name());
+            if json {
+                let mut v = parsed.to_json();
+                if let Some(eat) = v.get_mut("eat").and_then(|e| e.as_object_mut()) {
+                    eat.insert("cache".into(), "miss".into());
+                    eat.insert("cache_key".into(), miss.key.clone().into());
+                    eat.insert("cache_file".into(), miss.path.display().to_string().into());
+                    eat.insert("compute_with".into(), command.clone().into());
+                }
+                println!("{v}");
+            } else {
+                print!("{}", parsed.describe_settings());
+                println!(
+                    "EAT(V)        simulated, not in sim-cache ({}){}",
+                    miss.path.display(),
+                    miss.reason
+                        .as_deref()
+                        .map(|r| format!(": {r}"))
+                        .unwrap_or_default()
+                );
+            }
+            Err(Failure {
+                code: pipeline::EXIT_NOT_COMPUTED,
+                error: anyhow::anyhow!(
+                    "{}: valid, but its simulated EAT(V) table is not in sim-cache; compute it with                      `{command}` (or `railquake check-config --compute`); `railquake run` would                      compute it at start-up",
+                    parsed.source_name()
+                ),
+            })
+        }
+    }
+}
+
+fn print_config(cfg: &Config, json: bool) {
+    if json {
+        println!("{}", cfg.to_json());
+    } else {
+        print!("{cfg}");
     }
 }
 

@@ -18,7 +18,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr_free::normal;
 
-use crate::config::Config;
+use crate::config::ParsedConfig;
 use crate::io::can::{CanCodec, CanIdMap, CanIoError, CanOutput, RawFrame, parse_candump_line};
 use crate::io::ice::{Client, IceError};
 use crate::io::payload;
@@ -347,14 +347,13 @@ pub fn run(args: &ReplayArgs, out: &mut dyn Write) -> Result<ReplaySummary, Repl
             "--sensor-id needs at least one id".into(),
         ));
     }
-    let cfg = match &args.config {
-        Some(p) => Config::from_file(p).map_err(|e| ReplayError::Usage(e.to_string()))?,
-        None => Config::embedded_default().map_err(|e| ReplayError::Usage(e.to_string()))?,
-    };
+    // Only the inputs and the service prefix are needed: the EAT(V) table is never resolved here.
+    let cfg = ParsedConfig::load(args.config.as_deref())
+        .map_err(|e| ReplayError::Usage(e.to_string()))?;
     let (items, pga_gal) = timeline(args)?;
     let mut target = if let Some(iface) = args.to.strip_prefix("can:") {
         let ids = cfg
-            .inputs
+            .inputs()
             .iter()
             .find_map(|i| match i {
                 crate::config::InputConfig::Can { can, ids } if can.iface == iface => {
@@ -368,7 +367,7 @@ pub fn run(args: &ReplayArgs, out: &mut dyn Write) -> Result<ReplaySummary, Repl
     } else if args.to == "iceoryx2" {
         Target::Ice(Box::new(Client::connect(
             "railquake-replay",
-            &cfg.iceoryx2.service_prefix,
+            &cfg.iceoryx2().service_prefix,
         )?))
     } else {
         return Err(ReplayError::Usage(format!(

@@ -1,4 +1,4 @@
-//! sim-cache at the level a user sees it — `railquake simulate eat` and `Config::from_file`: a miss
+//! sim-cache at the level a user sees it — `railquake simulate eat` and `pipeline::resolve`: a miss
 //! computes and stores, a hit loads the same table, `--force` recomputes, a corrupt entry is reported
 //! and recomputed, a changed model value gives a new key, a config that does not simulate is a usage
 //! error, and `--report` writes its files.
@@ -11,66 +11,17 @@
 use std::path::{Path, PathBuf};
 
 use railquake::config::{Config, DEFAULT_CONFIG_TOML, EatSpec};
-use railquake::eat::cli::{EatArgs, run_eat};
 use railquake::eat::simulate;
+use railquake::pipeline::cli::{EatArgs, run_eat};
 
-/// Replaces `from` by `to` exactly once in `text`.
-fn edit(text: &str, from: &str, to: &str) -> String {
-    assert_eq!(text.matches(from).count(), 1, "{from:?}");
-    text.replacen(from, to, 1)
-}
+mod eat_support;
 
-/// A temp dir with `model/` (the small model) and `railquake.toml` simulating with it.
-fn setup() -> (tempfile::TempDir, PathBuf) {
-    let dir = tempfile::tempdir().unwrap();
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/model");
-    let model = dir.path().join("model");
-    std::fs::create_dir(&model).unwrap();
-    for f in std::fs::read_dir(&src).unwrap() {
-        let f = f.unwrap();
-        std::fs::copy(f.path(), model.join(f.file_name())).unwrap();
-    }
-    let bridge = std::fs::read_to_string(model.join("bridge.toml")).unwrap();
-    std::fs::write(
-        model.join("bridge.toml"),
-        edit(&bridge, "span_count = 9 ", "span_count = 2 "),
-    )
-    .unwrap();
-    let sim = std::fs::read_to_string(model.join("simulation.toml")).unwrap();
-    std::fs::write(
-        model.join("simulation.toml"),
-        edit(&sim, "vehicles = 6 ", "vehicles = 1 "),
-    )
-    .unwrap();
-    let gm = std::fs::read_to_string(model.join("ground_motion.toml")).unwrap();
-    let hard = "rise_s = 2.0\nstrong_end_s = 10.0\ndecay_per_s = 0.35\nduration_s = 25.0";
-    std::fs::write(
-        model.join("ground_motion.toml"),
-        edit(
-            &gm,
-            hard,
-            "rise_s = 0.5\nstrong_end_s = 1.5\ndecay_per_s = 0.35\nduration_s = 3.0",
-        ),
-    )
-    .unwrap();
-    let config = edit(
-        DEFAULT_CONFIG_TOML,
-        "source = \"simulate\"\n",
-        "source = \"simulate\"\nmodel_dir = \"model\"\ncache_dir = \"cache\"\n\
-         motions = [\"synthetic:hard\"]\nspeed_step_kmh = 200.0\nspeed_max_kmh = 200.0\n\
-         pga_step_g = 0.12\npga_max_g = 0.24\nbisection_steps = 1\n",
-    );
-    let path = dir.path().join("railquake.toml");
-    std::fs::write(&path, config).unwrap();
-    (dir, path)
-}
+use eat_support::{edit, resolve_rw, setup};
 
 fn args(config: &Path) -> EatArgs {
     EatArgs {
-        config: Some(config.to_owned()),
         json: true,
-        report: None,
-        force: false,
+        ..EatArgs::for_config(Some(config.to_owned()))
     }
 }
 
@@ -97,8 +48,8 @@ fn miss_computes_hit_loads_force_recomputes_and_report_is_written() {
     assert_eq!(miss["cache"], "miss");
     let key = miss["cache_key"].as_str().unwrap().to_owned();
     assert_eq!(key.len(), 64);
-    // 2 speeds × 1 ground motion: at least the PGA-0 run of each job.
-    assert!(miss["runs"].as_u64().unwrap() >= 2, "{miss}");
+    // 2 speeds × 1 ground motion: at least the PGA-0 run of each speed.
+    assert!(miss["simulations"].as_u64().unwrap() >= 2, "{miss}");
     for k in ["qp", "lateral_force", "body_acc", "envelope"] {
         let c = miss["limit_curves"][k].as_array().unwrap();
         assert_eq!(c.len(), 2, "{k}");
@@ -162,7 +113,7 @@ fn miss_computes_hit_loads_force_recomputes_and_report_is_written() {
 #[test]
 fn corrupt_entry_is_reported_and_recomputed_and_a_model_change_gives_a_new_key() {
     let (dir, config) = setup();
-    let first = Config::from_file(&config).unwrap();
+    let first = resolve_rw(&config);
     let info = first.eat_simulate.clone().unwrap();
     assert_eq!(info.cache, "miss");
     assert_eq!(
@@ -173,7 +124,7 @@ fn corrupt_entry_is_reported_and_recomputed_and_a_model_change_gives_a_new_key()
 
     // Truncated: not trusted, recomputed, rewritten.
     std::fs::write(&info.cache_file, &text[..text.len() / 3]).unwrap();
-    let again = Config::from_file(&config).unwrap();
+    let again = resolve_rw(&config);
     let c = &again.eat_simulate.as_ref().unwrap().cache;
     assert!(
         c.starts_with("miss (recomputed:") && c.contains("not a valid cache entry"),
@@ -181,8 +132,7 @@ fn corrupt_entry_is_reported_and_recomputed_and_a_model_change_gives_a_new_key()
     );
     assert_eq!(again.eat, first.eat);
     assert_eq!(
-        Config::from_file(&config)
-            .unwrap()
+        resolve_rw(&config)
             .eat_simulate
             .unwrap()
             .cache,
@@ -193,8 +143,7 @@ fn corrupt_entry_is_reported_and_recomputed_and_a_model_change_gives_a_new_key()
     let edited = text.replacen("\"table\": [", "\"table\": [\n      [0.0, 9999.0],", 1);
     assert_ne!(edited, text);
     std::fs::write(&info.cache_file, edited).unwrap();
-    let c = Config::from_file(&config)
-        .unwrap()
+    let c = resolve_rw(&config)
         .eat_simulate
         .unwrap()
         .cache;
@@ -208,7 +157,7 @@ fn corrupt_entry_is_reported_and_recomputed_and_a_model_change_gives_a_new_key()
         edit(&b, "damping_ratio = 0.02 ", "damping_ratio = 0.03 "),
     )
     .unwrap();
-    let changed = Config::from_file(&config).unwrap().eat_simulate.unwrap();
+    let changed = resolve_rw(&config).eat_simulate.unwrap();
     assert_ne!(changed.cache_key, info.cache_key);
     assert_eq!(changed.cache, "miss");
     assert_eq!(cache_files(dir.path()).len(), 2);

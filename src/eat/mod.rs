@@ -6,7 +6,6 @@
 //! says so (the engine raises a health warning).
 
 pub mod cache;
-pub mod cli;
 pub mod derive;
 pub mod report;
 pub mod simulate;

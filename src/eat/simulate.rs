@@ -77,6 +77,28 @@ pub enum CacheStatus {
     Hit,
     /// Computed and stored (no entry, or the entry could not be trusted: the reason).
     Miss(Option<String>),
+    /// Computed, but the entry could not be stored (the reason); the table is used all the same.
+    NotStored(String),
+}
+
+/// A cache miss: what would be computed.
+#[derive(Debug, Clone)]
+pub struct Miss {
+    /// The cache key.
+    pub key: String,
+    /// The cache file that would hold the entry.
+    pub path: PathBuf,
+    /// Why an existing entry was not trusted (`None`: there is none).
+    pub reason: Option<String>,
+}
+
+/// The outcome of [`lookup`].
+#[derive(Debug, Clone)]
+pub enum Found {
+    /// A valid entry (sim-cache or the built-in one).
+    Hit(Box<Resolved>),
+    /// None: the table must be computed.
+    Miss(Miss),
 }
 
 /// The outcome of [`resolve`].
@@ -228,6 +250,54 @@ pub fn cache_key_for_code(
     Ok(k.finish())
 }
 
+/// Looks the table up in sim-cache and the built-in entry; computes nothing and writes nothing.
+pub fn lookup(spec: &SimulateSpec) -> Result<Found, SimulateError> {
+    let model = load_model(spec)?;
+    let key = cache_key(spec, &model)?;
+    lookup_key(spec, key)
+}
+
+/// [`lookup`] with the key already computed ([`cache_key`]).
+pub fn lookup_key(spec: &SimulateSpec, key: String) -> Result<Found, SimulateError> {
+    let path = cache::path_of(&spec.cache_dir, &key);
+    let mut found = cache::load(&spec.cache_dir, &key, SIM_MODEL_VERSION);
+    if matches!(found, Lookup::Miss) {
+        // The entry of the embedded default is built into the binary, so the default config
+        // starts instantly from any working directory.
+        let built_in = cache::load_text(
+            EMBEDDED_DEFAULT_ENTRY,
+            &key,
+            SIM_MODEL_VERSION,
+            "<built-in>",
+        );
+        if let Lookup::Hit(r) = built_in {
+            found = Lookup::Hit(r);
+        }
+    }
+    Ok(match found {
+        Lookup::Hit(result) => Found::Hit(Box::new(Resolved {
+            table: table_of(&result.table, &key)?,
+            result: *result,
+            key,
+            cache: CacheStatus::Hit,
+            path,
+        })),
+        Lookup::Miss => Found::Miss(Miss {
+            key,
+            path,
+            reason: None,
+        }),
+        Lookup::Invalid(why) => {
+            tracing::warn!(reason = %why, "sim-cache entry not trusted");
+            Found::Miss(Miss {
+                key,
+                path,
+                reason: Some(why),
+            })
+        }
+    })
+}
+
 /// Loads the table from sim-cache, or computes and stores it. `progress(done, total)` is called from
 /// worker threads during a computation.
 pub fn resolve(
@@ -246,67 +316,73 @@ pub fn resolve_with(
 ) -> Result<Resolved, SimulateError> {
     let model = load_model(spec)?;
     let key = cache_key(spec, &model)?;
-    let path = cache::path_of(&spec.cache_dir, &key);
-    let lookup = if force {
+    let miss = if force {
         tracing::info!("recomputing EAT(V) without reading sim-cache (forced)");
-        None
+        Miss {
+            path: cache::path_of(&spec.cache_dir, &key),
+            key,
+            reason: Some("recomputation forced".to_owned()),
+        }
     } else {
-        let mut lookup = cache::load(&spec.cache_dir, &key, SIM_MODEL_VERSION);
-        if matches!(lookup, Lookup::Miss) {
-            // The entry of the embedded default is built into the binary, so the default config
-            // starts instantly from any working directory.
-            let built_in = cache::load_text(
-                EMBEDDED_DEFAULT_ENTRY,
-                &key,
-                SIM_MODEL_VERSION,
-                "<built-in>",
-            );
-            if let Lookup::Hit(r) = built_in {
-                lookup = Lookup::Hit(r);
-            }
-        }
-        Some(lookup)
-    };
-    let reason = match lookup {
-        None => Some("recomputation forced".to_owned()),
-        Some(Lookup::Hit(result)) => {
-            let table = table_of(&result.table, &key)?;
-            return Ok(Resolved {
-                table,
-                result: *result,
-                key,
-                cache: CacheStatus::Hit,
-                path,
-            });
-        }
-        Some(Lookup::Miss) => None,
-        Some(Lookup::Invalid(why)) => {
-            tracing::warn!(reason = %why, "sim-cache entry not trusted; recomputing EAT(V)");
-            Some(why)
+        match lookup_key(spec, key)? {
+            Found::Hit(r) => return Ok(*r),
+            Found::Miss(m) => m,
         }
     };
+    compute_and_store(spec, &model, miss, progress)
+}
+
+/// Computes the table of a miss and stores the entry. A failed store is a warning: the computed
+/// table is returned all the same (status [`CacheStatus::NotStored`]), so that a read-only cache
+/// directory costs a recomputation at the next start, not the table.
+pub fn compute_and_store(
+    spec: &SimulateSpec,
+    model: &Model,
+    miss: Miss,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Resolved, SimulateError> {
+    let Miss { key, path, reason } = miss;
     tracing::info!(
         key = %&key[..16],
-        runs_at_least = spec.sweep.speeds_kmh.len() * spec.motions.len(),
+        jobs = spec.sweep.speeds_kmh.len() * spec.motions.len(),
         "computing EAT(V) with the simulator (sim-cache miss)"
     );
     let t0 = Instant::now();
-    let eval = evaluator(spec, &model)?;
+    let eval = evaluator(spec, model)?;
     let result = compute(spec, &eval, progress, t0)?;
-    let eat = table_of(&result.table, &key)?;
-    let path = cache::store(&spec.cache_dir, &key, SIM_MODEL_VERSION, &result)?;
-    tracing::info!(path = %path.display(), wall_s = result.wall_s, runs = result.sweep.runs.len(), "EAT(V) computed and cached");
+    let table = table_of(&result.table, &key)?;
+    let (path, cache) = match cache::store(&spec.cache_dir, &key, SIM_MODEL_VERSION, &result) {
+        Ok(p) => {
+            tracing::info!(path = %p.display(), wall_s = result.wall_s, simulations = result.sweep.simulations, "EAT(V) computed and cached");
+            (p, CacheStatus::Miss(reason))
+        }
+        Err(e) => {
+            tracing::warn!(error = %e, "EAT(V) computed but not cached; using it (the next start recomputes)");
+            (path, CacheStatus::NotStored(e.to_string()))
+        }
+    };
     Ok(Resolved {
-        table: eat,
+        table,
         result,
         key,
-        cache: CacheStatus::Miss(reason),
+        cache,
         path,
     })
 }
 
-/// The simulator as the sweep's [`Evaluator`], with the spec's ground motions loaded.
+/// The simulator as the sweep's [`Evaluator`], with the spec's ground motions loaded; runs stop
+/// [`WINDOW_AFTER_S`] after the strong motion.
 pub fn evaluator(spec: &SimulateSpec, model: &Model) -> Result<impl Evaluator, SimulateError> {
+    evaluator_windowed(spec, model, true)
+}
+
+/// Like [`evaluator`]; with `window = false` every run simulates the whole record (the brute-force
+/// reference of the equivalence test).
+pub fn evaluator_windowed(
+    spec: &SimulateSpec,
+    model: &Model,
+    window: bool,
+) -> Result<impl Evaluator, SimulateError> {
     let motions = spec
         .motions
         .iter()
@@ -329,7 +405,10 @@ pub fn evaluator(spec: &SimulateSpec, model: &Model) -> Result<impl Evaluator, S
         .collect::<Result<Vec<_>, SimError>>()?;
     Ok(SimEvaluator {
         sim: crate::sim::engine::Simulator::new(model)?,
-        duration_cap_s: motions.iter().map(duration_cap_s).collect(),
+        duration_cap_s: motions
+            .iter()
+            .map(|m| if window { duration_cap_s(m) } else { None })
+            .collect(),
         motions,
     })
 }
@@ -343,6 +422,15 @@ pub fn compute(
     t0: Instant,
 ) -> Result<EatResult, SimulateError> {
     let sweep = sweep::run(eval, &spec.sweep, progress)?;
+    derive_result(spec, sweep, t0.elapsed().as_secs_f64())
+}
+
+/// From a sweep (one run, or merged shards) to the limit curves and the simplified table.
+pub fn derive_result(
+    spec: &SimulateSpec,
+    sweep: sweep::SweepResult,
+    wall_s: f64,
+) -> Result<EatResult, SimulateError> {
     let curves = derive::limit_curves(&sweep);
     let table = derive::simplify(&curves.envelope, &spec.simplify)?;
     Ok(EatResult {
@@ -350,8 +438,13 @@ pub fn compute(
         curves,
         simplify: spec.simplify,
         table,
-        wall_s: t0.elapsed().as_secs_f64(),
+        wall_s,
     })
+}
+
+/// The table of a result, with the provenance of a simulated table under `key`.
+pub fn table_for(result: &EatResult, key: &str) -> Result<EatTable, SimulateError> {
+    Ok(table_of(&result.table, key)?)
 }
 
 /// Loads the model of a spec (`model_dir`, or the embedded model).
@@ -413,9 +506,8 @@ mod tests {
     fn committed_sim_cache_matches_the_default_config() {
         let text = crate::config::DEFAULT_CONFIG_TOML;
         assert!(text.contains("source = \"simulate\""));
-        let cfg =
-            crate::config::Config::from_toml_with_eat(text, "default", EatTable::paper()).unwrap();
-        let spec = cfg.eat_simulate.unwrap().spec;
+        let cfg = crate::config::ParsedConfig::from_toml(text, "default").unwrap();
+        let spec = cfg.simulate_spec().unwrap().clone();
         let model = load_model(&spec).unwrap();
         let key = cache_key(&spec, &model).unwrap();
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("sim-cache");
@@ -438,5 +530,20 @@ mod tests {
             "EMBEDDED_DEFAULT_ENTRY in src/eat/simulate.rs must name sim-cache/eat-{}.json",
             &key[..16]
         );
+    }
+
+    /// The key sees the sweep and derivation code: another code hash, another key.
+    #[test]
+    fn cache_key_changes_with_the_code_hash() {
+        let cfg =
+            crate::config::ParsedConfig::from_toml(crate::config::DEFAULT_CONFIG_TOML, "default")
+                .unwrap();
+        let spec = cfg.simulate_spec().unwrap();
+        let model = load_model(spec).unwrap();
+        let now = cache_key(spec, &model).unwrap();
+        assert_eq!(now, cache_key_for_code(spec, &model, EAT_CODE_HASH).unwrap());
+        let other = cache_key_for_code(spec, &model, "0000000000000000").unwrap();
+        assert_ne!(now, other);
+        assert_eq!(EAT_CODE_HASH.len(), 16);
     }
 }

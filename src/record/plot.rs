@@ -103,9 +103,16 @@ pub fn draw(ep: &EpisodeData, png: &Path) -> Result<(), RecordError> {
         x1 = x0 + 1.0;
     }
     // The section threshold: EAT at the line maximum speed, from the recorded config.
-    let recorded_cfg = ep
-        .meta(schema::META_CONFIG, "text")
-        .and_then(|text| Config::from_toml(text, "recorded config").ok());
+    // With the recorded table; never resolved (no cache, no sweep).
+    let recorded_cfg = ep.meta(schema::META_CONFIG, "text").and_then(|text| {
+        let name = "recorded config";
+        match super::replay::recorded_eat(ep).ok().flatten() {
+            Some(eat) => Config::from_toml_with_eat(text, name, eat).ok(),
+            None => crate::config::ParsedConfig::from_recorded_toml(text, name)
+                .ok()
+                .and_then(|p| p.into_config().ok()),
+        }
+    });
     let section = recorded_cfg.as_ref().map(|c| {
         (
             c.line_max_speed_kmh,

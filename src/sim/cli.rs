@@ -1,5 +1,6 @@
 //! The `railquake simulate` subcommands for users who study one case: bridge modes, one run, and a
-//! sample of the track irregularity. `main` only parses and dispatches to [`run`].
+//! sample of the track irregularity. `main` only parses and dispatches to [`run`] (and `simulate eat`
+//! to `railquake::pipeline::cli`, which sits above the simulator).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -49,9 +50,6 @@ pub enum SimulateCommand {
         #[arg(long, default_value_t = 0.25)]
         step_m: f64,
     },
-    /// Compute (or load from sim-cache) the config's EAT(V) and print it; optionally write a report
-    /// with plots.
-    Eat(crate::eat::cli::EatArgs),
 }
 
 /// Arguments of `simulate run`.
@@ -130,9 +128,6 @@ pub fn resolve_ground(
 
 /// Runs a `simulate` subcommand, writing its output to `out`.
 pub fn run(args: &SimulateArgs, out: &mut dyn Write) -> Result<(), SimError> {
-    if let SimulateCommand::Eat(a) = &args.command {
-        return crate::eat::cli::run_eat(a, out);
-    }
     let mut model = Model::load(&args.model)?;
     let o = "<output>";
     match &args.command {
@@ -372,7 +367,6 @@ pub fn run(args: &SimulateArgs, out: &mut dyn Write) -> Result<(), SimError> {
             f.flush().map_err(io_err(&p))?;
             writeln!(out, "wrote {} rows to {p}", n + 1).map_err(io_err(o))?;
         }
-        SimulateCommand::Eat(_) => {}
     }
     Ok(())
 }

@@ -1,0 +1,188 @@
+//! The EAT(V) pipeline at application level: from a parsed config ([`ParsedConfig`], pure) to the
+//! [`Config`] the engine runs with, under a cache policy — the one place where `run`,
+//! `check-config` and `simulate eat` resolve a simulated table. `cli.rs`: `railquake simulate eat`,
+//! including `--shard K/N --out DIR` and `--merge DIR...` for batch engines (`shard.rs`).
+//!
+//! Layering: `sim` (the simulator and the sweep) ← `eat` (tables, cache, derivation) ← `config`
+//! (validation, read-only cache lookup) ← `pipeline` (computation and cache writes). Nothing below
+//! depends on anything above.
+
+pub mod cli;
+pub mod shard;
+
+use crate::config::{Config, ConfigError, ParsedConfig, SimulateInfo};
+use crate::eat::EatTable;
+use crate::eat::simulate::{self, CacheStatus, Found, Miss, Resolved, SimulateError};
+
+/// Exit status of `check-config` when the config is valid but its simulated EAT(V) table is not in
+/// sim-cache (distinct from 2, a bad config, and 1, a failure): `railquake run` would compute it at
+/// start-up, and the systemd unit's `ExecStartPre` accepts it.
+pub const EXIT_NOT_COMPUTED: u8 = 3;
+
+/// How the simulated table may be obtained.
+#[derive(Debug, Clone)]
+pub enum CachePolicy {
+    /// From sim-cache, or computed and stored (`run`, `simulate eat`, `check-config --compute`).
+    ReadWrite,
+    /// From sim-cache only; a miss is reported, nothing is computed (`check-config`).
+    ReadOnly,
+    /// Computed and stored even if sim-cache has it (`simulate eat --force`).
+    Force,
+    /// A recorded table (an episode's, for `replay --offline`): no cache, no ground-motion files.
+    Recorded(EatTable),
+}
+
+/// What [`resolve`] gives.
+#[derive(Debug)]
+pub enum Resolution {
+    /// The config with its table; for a simulated table also the sweep and cache status.
+    Ready {
+        /// The resolved config.
+        config: Box<Config>,
+        /// The simulated result (`None` for `paper`, `table` or a recorded table).
+        simulated: Option<Box<Resolved>>,
+    },
+    /// [`CachePolicy::ReadOnly`] and sim-cache has no entry.
+    NotComputed {
+        /// The config, valid.
+        parsed: Box<ParsedConfig>,
+        /// The key and file that are missing.
+        miss: Miss,
+    },
+}
+
+/// Why a table could not be resolved.
+#[derive(Debug, thiserror::Error)]
+pub enum ResolveError {
+    /// The config (or a model or ground-motion file it names) is bad: exit status 2.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// The computation or the cache failed: exit status 1 (not a bad config).
+    #[error("{file}: computing EAT(V): {source}")]
+    Compute {
+        /// The config.
+        file: String,
+        /// What failed.
+        #[source]
+        source: SimulateError,
+    },
+}
+
+impl ResolveError {
+    /// The exit status for the command line: 2 for a bad config, 1 otherwise.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            ResolveError::Config(_) => 2,
+            ResolveError::Compute { .. } => 1,
+        }
+    }
+}
+
+/// Resolves a parsed config's EAT(V) table under `policy`. Every config error has been reported by
+/// parsing before this is called, so no simulation ever starts on a bad config. `progress(done,
+/// total)` is called from worker threads during a computation.
+pub fn resolve(
+    parsed: ParsedConfig,
+    policy: &CachePolicy,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Resolution, ResolveError> {
+    if let CachePolicy::Recorded(table) = policy {
+        return Ok(Resolution::Ready {
+            config: Box::new(parsed.with_recorded_table(table.clone())),
+            simulated: None,
+        });
+    }
+    let parsed = match parsed.into_config() {
+        Ok(config) => {
+            return Ok(Resolution::Ready {
+                config: Box::new(config),
+                simulated: None,
+            });
+        }
+        Err(p) => p,
+    };
+    let Some(spec) = parsed.simulate_spec().cloned() else {
+        return Err(ResolveError::Compute {
+            file: parsed.source_name().to_owned(),
+            source: SimulateError::Key("no simulation spec".into()),
+        });
+    };
+    let file = parsed.source_name().to_owned();
+    // Loading the model and reading the ground motions for the key: failures are the config's.
+    let bad = |e: SimulateError| {
+        ResolveError::Config(ConfigError::Simulate {
+            file: file.clone(),
+            message: e.to_string(),
+        })
+    };
+    let model = simulate::load_model(&spec).map_err(|e| bad(e.into()))?;
+    let key = simulate::cache_key(&spec, &model).map_err(bad)?;
+    let miss = if matches!(policy, CachePolicy::Force) {
+        tracing::info!("recomputing EAT(V) without reading sim-cache (forced)");
+        Miss {
+            path: crate::eat::cache::path_of(&spec.cache_dir, &key),
+            key,
+            reason: Some("recomputation forced".to_owned()),
+        }
+    } else {
+        match simulate::lookup_key(&spec, key).map_err(bad)? {
+            Found::Hit(r) => return Ok(ready(parsed, spec, r)),
+            Found::Miss(m) => m,
+        }
+    };
+    if matches!(policy, CachePolicy::ReadOnly) {
+        return Ok(Resolution::NotComputed {
+            parsed: Box::new(parsed),
+            miss,
+        });
+    }
+    let r = simulate::compute_and_store(&spec, &model, miss, progress)
+        .map_err(|source| ResolveError::Compute { file, source })?;
+    Ok(ready(parsed, spec, Box::new(r)))
+}
+
+fn ready(
+    parsed: ParsedConfig,
+    spec: simulate::SimulateSpec,
+    r: Box<Resolved>,
+) -> Resolution {
+    let info = SimulateInfo {
+        spec,
+        cache_key: r.key.clone(),
+        cache: cache_text(&r.cache),
+        cache_file: r.path.clone(),
+    };
+    Resolution::Ready {
+        config: Box::new(parsed.with_simulated_table(r.table.clone(), info)),
+        simulated: Some(r),
+    }
+}
+
+/// `hit`, `miss`, `miss (recomputed: why)` or `computed, not stored: why`.
+pub fn cache_text(c: &CacheStatus) -> String {
+    match c {
+        CacheStatus::Hit => "hit".to_owned(),
+        CacheStatus::Miss(None) => "miss".to_owned(),
+        CacheStatus::Miss(Some(why)) => format!("miss (recomputed: {why})"),
+        CacheStatus::NotStored(why) => format!("computed, not stored: {why}"),
+    }
+}
+
+/// Resolves for `run` and `demo` (read-write), logging the sweep's progress by tenths.
+pub fn resolve_for_run(parsed: ParsedConfig) -> Result<Config, ResolveError> {
+    let last = std::sync::atomic::AtomicUsize::new(0);
+    let progress = |done: usize, total: usize| {
+        let decile = done * 10 / total.max(1);
+        if last.fetch_max(decile, std::sync::atomic::Ordering::Relaxed) < decile {
+            tracing::info!(done, total, "EAT sweep progress");
+        }
+    };
+    match resolve(parsed, &CachePolicy::ReadWrite, &progress)? {
+        Resolution::Ready { config, .. } => Ok(*config),
+        // Read-write never stops at a miss.
+        Resolution::NotComputed { parsed, .. } => Err(ResolveError::Compute {
+            file: parsed.source_name().to_owned(),
+            source: SimulateError::Key("not computed".into()),
+        }),
+    }
+}
