@@ -7,7 +7,8 @@
 //! The cold sweep never reads the cache; it writes its entry to the paper config's `cache_dir`
 //! (target/sim-cache-paper, not committed), so that `railquake simulate eat --config
 //! config/paper.toml --report DIR` afterwards draws the same result without recomputing.
-//! Issue 4's targets: cold ≤ 60 s on the two-core development machine, warm ≤ 100 ms.
+//! Issue 11's targets: cold ≤ 60 s on the two-core development machine, warm ≤ 10 ms. The sweep
+//! makes only the runs that decide the answer (src/sim/sweep.rs); "runs" below counts simulations.
 
 #![allow(clippy::unwrap_used)]
 

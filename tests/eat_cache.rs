@@ -131,22 +131,13 @@ fn corrupt_entry_is_reported_and_recomputed_and_a_model_change_gives_a_new_key()
         "{c}"
     );
     assert_eq!(again.eat, first.eat);
-    assert_eq!(
-        resolve_rw(&config)
-            .eat_simulate
-            .unwrap()
-            .cache,
-        "hit"
-    );
+    assert_eq!(resolve_rw(&config).eat_simulate.unwrap().cache, "hit");
 
     // Valid JSON with an edited table value: the checksum catches it.
     let edited = text.replacen("\"table\": [", "\"table\": [\n      [0.0, 9999.0],", 1);
     assert_ne!(edited, text);
     std::fs::write(&info.cache_file, edited).unwrap();
-    let c = resolve_rw(&config)
-        .eat_simulate
-        .unwrap()
-        .cache;
+    let c = resolve_rw(&config).eat_simulate.unwrap().cache;
     assert!(c.contains("checksum"), "{c}");
 
     // One model value changed: a new key, computed and stored beside the old entry.

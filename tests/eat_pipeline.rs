@@ -61,7 +61,10 @@ fn a_bad_value_fails_before_any_sweep_on_a_cold_cache() {
             let err = text(&out.stderr);
             assert_eq!(out.status.code(), Some(2), "{cmd:?} {from}: {err}");
             assert!(err.contains(key), "{cmd:?}: {err}");
-            assert!(!err.contains("EAT sweep"), "{cmd:?}: a sweep started: {err}");
+            assert!(
+                !err.contains("EAT sweep"),
+                "{cmd:?}: a sweep started: {err}"
+            );
             assert!(!cache_written(dir.path()), "{cmd:?}: sim-cache written");
         }
     }
@@ -121,7 +124,11 @@ fn a_failed_cache_store_keeps_the_computed_table() {
         panic!("not ready");
     };
     let info = config.eat_simulate.as_ref().unwrap();
-    assert!(info.cache.starts_with("computed, not stored"), "{}", info.cache);
+    assert!(
+        info.cache.starts_with("computed, not stored"),
+        "{}",
+        info.cache
+    );
     assert_eq!(config.eat.points(), simulated.unwrap().table.points());
 }
 
@@ -132,8 +139,13 @@ fn parsing_is_pure_and_a_recorded_table_needs_no_ground_motion_file() {
         "source = \"simulate\"\n",
         "source = \"simulate\"\ncache_dir = \"/nonexistent/cache\"\nmotions = [\"/nonexistent/kobe.at2\"]\n",
     );
-    let err = ParsedConfig::from_toml(&text, "t.toml").unwrap_err().to_string();
-    assert!(err.contains("eat.motions[1]") && err.contains("not a readable file"), "{err}");
+    let err = ParsedConfig::from_toml(&text, "t.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("eat.motions[1]") && err.contains("not a readable file"),
+        "{err}"
+    );
     let recorded = EatTable::paper();
     let c = Config::from_toml_with_eat(&text, "t.toml", recorded.clone()).unwrap();
     assert_eq!(c.eat, recorded);
@@ -187,19 +199,32 @@ fn shards_from_parallel_processes_merge_into_the_one_machine_entry() {
     }
     assert!(!cache_written(d), "a shard wrote sim-cache");
     let merged = railquake(
-        &["simulate", "eat", "--json", "--config", "railquake.toml", "--merge", "shards"],
+        &[
+            "simulate",
+            "eat",
+            "--json",
+            "--config",
+            "railquake.toml",
+            "--merge",
+            "shards",
+        ],
         d,
     );
     assert_eq!(merged.status.code(), Some(0), "{}", text(&merged.stderr));
     let m: serde_json::Value = serde_json::from_slice(&merged.stdout).unwrap();
     let key = m["cache_key"].as_str().unwrap().to_owned();
-    let Lookup::Hit(from_shards) = cache::load(&d.join("cache"), &key, railquake::sim::SIM_MODEL_VERSION)
+    let Lookup::Hit(from_shards) =
+        cache::load(&d.join("cache"), &key, railquake::sim::SIM_MODEL_VERSION)
     else {
         panic!("no merged entry");
     };
 
     // One machine, into another cache directory.
-    std::fs::write(&config, edit(&t, "cache_dir = \"cache\"", "cache_dir = \"cache1\"")).unwrap();
+    std::fs::write(
+        &config,
+        edit(&t, "cache_dir = \"cache\"", "cache_dir = \"cache1\""),
+    )
+    .unwrap();
     let one = railquake(
         &["simulate", "eat", "--json", "--config", "railquake.toml"],
         d,
@@ -207,7 +232,8 @@ fn shards_from_parallel_processes_merge_into_the_one_machine_entry() {
     assert_eq!(one.status.code(), Some(0), "{}", text(&one.stderr));
     let o: serde_json::Value = serde_json::from_slice(&one.stdout).unwrap();
     assert_eq!(o["cache_key"], m["cache_key"]);
-    let Lookup::Hit(single) = cache::load(&d.join("cache1"), &key, railquake::sim::SIM_MODEL_VERSION)
+    let Lookup::Hit(single) =
+        cache::load(&d.join("cache1"), &key, railquake::sim::SIM_MODEL_VERSION)
     else {
         panic!("no single-run entry");
     };
@@ -218,9 +244,20 @@ fn shards_from_parallel_processes_merge_into_the_one_machine_entry() {
     // A missing shard is an error, not a partial table.
     std::fs::remove_file(d.join("shards/shard-1-of-3.json")).unwrap();
     let bad = railquake(
-        &["simulate", "eat", "--config", "railquake.toml", "--merge", "shards"],
+        &[
+            "simulate",
+            "eat",
+            "--config",
+            "railquake.toml",
+            "--merge",
+            "shards",
+        ],
         d,
     );
     assert_eq!(bad.status.code(), Some(1), "{}", text(&bad.stderr));
-    assert!(text(&bad.stderr).contains("expected each of 0..3 once"), "{}", text(&bad.stderr));
+    assert!(
+        text(&bad.stderr).contains("expected each of 0..3 once"),
+        "{}",
+        text(&bad.stderr)
+    );
 }

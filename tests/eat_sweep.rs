@@ -58,7 +58,12 @@ fn fast_sweep_matches_the_full_scan_of_whole_records() {
     let mut crossings = 0;
     for (a, b) in fast.critical.iter().zip(&full.critical) {
         assert_eq!((a.speed_kmh, a.record), (b.speed_kmh, b.record));
-        for (c, (x, y)) in a.per_criterion_gal.iter().zip(&b.per_criterion_gal).enumerate() {
+        for (c, (x, y)) in a
+            .per_criterion_gal
+            .iter()
+            .zip(&b.per_criterion_gal)
+            .enumerate()
+        {
             match (x, y) {
                 (Some(x), Some(y)) => {
                     crossings += 1;
@@ -69,7 +74,10 @@ fn fast_sweep_matches_the_full_scan_of_whole_records() {
                     );
                 }
                 (None, None) => {}
-                _ => panic!("{} km/h criterion {c}: fast {x:?} vs full {y:?}", a.speed_kmh),
+                _ => panic!(
+                    "{} km/h criterion {c}: fast {x:?} vs full {y:?}",
+                    a.speed_kmh
+                ),
             }
         }
     }

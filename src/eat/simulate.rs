@@ -541,7 +541,10 @@ mod tests {
         let spec = cfg.simulate_spec().unwrap();
         let model = load_model(spec).unwrap();
         let now = cache_key(spec, &model).unwrap();
-        assert_eq!(now, cache_key_for_code(spec, &model, EAT_CODE_HASH).unwrap());
+        assert_eq!(
+            now,
+            cache_key_for_code(spec, &model, EAT_CODE_HASH).unwrap()
+        );
         let other = cache_key_for_code(spec, &model, "0000000000000000").unwrap();
         assert_ne!(now, other);
         assert_eq!(EAT_CODE_HASH.len(), 16);

@@ -255,7 +255,11 @@ fn merge(args: &EatArgs, spec: SimulateSpec, t0: Instant) -> Result<EatOutcome, 
 }
 
 /// `--shard K/N --out DIR`: computes the shard and writes its file; returns the file.
-pub fn run_shard(args: &EatArgs, id: ShardId, out: &std::path::Path) -> Result<PathBuf, EatCliError> {
+pub fn run_shard(
+    args: &EatArgs,
+    id: ShardId,
+    out: &std::path::Path,
+) -> Result<PathBuf, EatCliError> {
     let (_, spec) = parse(args)?;
     let (model, key) = model_and_key(args, &spec)?;
     let eval = simulate::evaluator(&spec, &model)?;

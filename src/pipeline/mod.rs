@@ -141,11 +141,7 @@ pub fn resolve(
     Ok(ready(parsed, spec, Box::new(r)))
 }
 
-fn ready(
-    parsed: ParsedConfig,
-    spec: simulate::SimulateSpec,
-    r: Box<Resolved>,
-) -> Resolution {
+fn ready(parsed: ParsedConfig, spec: simulate::SimulateSpec, r: Box<Resolved>) -> Resolution {
     let info = SimulateInfo {
         spec,
         cache_key: r.key.clone(),

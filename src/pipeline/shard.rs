@@ -135,11 +135,7 @@ pub fn compute(
 
 /// Reads every `shard-*-of-*.json` in `dirs` (a directory, or a shard file itself), checks that they
 /// are the `N` shards of the sweep under `key`, each once, and assembles the sweep.
-pub fn merge(
-    spec: &SimulateSpec,
-    key: &str,
-    dirs: &[PathBuf],
-) -> Result<SweepResult, ShardError> {
+pub fn merge(spec: &SimulateSpec, key: &str, dirs: &[PathBuf]) -> Result<SweepResult, ShardError> {
     let mut files = Vec::new();
     for d in dirs {
         if d.is_file() {
@@ -207,7 +203,9 @@ pub fn merge(
     }
     let records = shards[0].records.clone();
     if shards.iter().any(|s| s.records != records) {
-        return Err(ShardError::Merge("shards name different ground motions".into()));
+        return Err(ShardError::Merge(
+            "shards name different ground motions".into(),
+        ));
     }
     let jobs = shards.into_iter().flat_map(|s| s.jobs).collect();
     Ok(sweep::assemble_named(&spec.sweep, records, jobs)?)

@@ -379,7 +379,9 @@ pub fn replay_file(path: &Path) -> Result<ReplayReport, RecordError> {
 }
 
 /// The EAT table recorded in the `eat` metadata, checked against its recorded content hash.
-pub(crate) fn recorded_eat(ep: &super::reader::EpisodeData) -> Result<Option<EatTable>, RecordError> {
+pub(crate) fn recorded_eat(
+    ep: &super::reader::EpisodeData,
+) -> Result<Option<EatTable>, RecordError> {
     let Some(text) = ep.meta(schema::META_EAT, "table_json") else {
         return Ok(None);
     };

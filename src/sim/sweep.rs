@@ -534,9 +534,9 @@ fn one_job(
         .iter()
         .copied()
         .filter(|c| {
-            on_grid.windows(2).any(|w| {
-                c.utilisation(&w[1].1, limits) < c.utilisation(&w[0].1, limits) * 0.99
-            })
+            on_grid
+                .windows(2)
+                .any(|w| c.utilisation(&w[1].1, limits) < c.utilisation(&w[0].1, limits) * 0.99)
         })
         .collect();
     let runs = pts
@@ -734,7 +734,9 @@ mod tests {
     /// 95 % of the duration (to one sample).
     #[test]
     fn strong_motion_window_of_constant_amplitude() {
-        let a: Vec<f64> = (0..=1000).map(|k| if k % 2 == 0 { 50.0 } else { -50.0 }).collect();
+        let a: Vec<f64> = (0..=1000)
+            .map(|k| if k % 2 == 0 { 50.0 } else { -50.0 })
+            .collect();
         let (t5, t95) = strong_motion_window(&a, 0.01).unwrap();
         assert!((t5 - 0.5).abs() <= 0.011, "{t5}");
         assert!((t95 - 9.5).abs() <= 0.011, "{t95}");
