@@ -29,7 +29,7 @@ pub fn embedded_model() -> Result<Model, SimError> {
 /// The committed sim-cache entry of the embedded default config, built into the binary. When the
 /// model or the default sweep changes, `committed_sim_cache_matches_the_default_config` fails and
 /// says how to regenerate it (then update this path).
-const EMBEDDED_DEFAULT_ENTRY: &str = include_str!("../../sim-cache/eat-99b70cde1121da52.json");
+const EMBEDDED_DEFAULT_ENTRY: &str = include_str!("../../sim-cache/eat-102ee912d72c4373.json");
 
 /// Hash of the non-test code of src/sim/sweep.rs and src/eat/derive.rs, computed by build.rs: part of
 /// the cache key, so that a changed sweep or derivation never serves an old table.
