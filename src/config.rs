@@ -615,9 +615,9 @@ impl ParsedConfig {
     }
 
     /// The config, when its table needs no resolution (`paper` or `table`); otherwise itself back.
-    pub fn into_config(self) -> Result<Config, ParsedConfig> {
+    pub fn into_config(self) -> Result<Config, Box<ParsedConfig>> {
         if self.simulate.is_some() {
-            Err(self)
+            Err(Box::new(self))
         } else {
             Ok(self.config)
         }

@@ -99,7 +99,7 @@ pub fn resolve(
                 simulated: None,
             });
         }
-        Err(p) => p,
+        Err(p) => *p,
     };
     let Some(spec) = parsed.simulate_spec().cloned() else {
         return Err(ResolveError::Compute {
