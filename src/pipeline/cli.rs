@@ -1,6 +1,7 @@
-//! `railquake simulate eat`: resolves a config's simulated EAT(V) — from sim-cache, or by running the
-//! sweep with a progress bar — prints the table (or JSON with stable keys) and optionally writes the
-//! report of [`super::report`].
+//! `railquake simulate eat`: resolves a config's simulated EAT(V) through [`super::resolve`] — from
+//! sim-cache, or by running the sweep with a progress bar — prints the table (or JSON with stable
+//! keys) and optionally writes the report of [`crate::eat::report`]. `--shard K/N --out DIR`
+//! computes one share of the sweep; `--merge DIR...` assembles the shares into the cache entry.
 
 use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
@@ -8,10 +9,12 @@ use std::time::Instant;
 
 use serde_json::json;
 
-use super::cache::EatResult;
-use super::report::{self, ReportError, ReportInput};
-use super::simulate::{self, CacheStatus, Resolved, SimulateError, SimulateSpec};
-use crate::config::{Config, ConfigError, EatSpec};
+use super::shard::{self, ShardError, ShardId};
+use super::{CachePolicy, Resolution, ResolveError, cache_text};
+use crate::config::{ConfigError, EatSpec, ParsedConfig};
+use crate::eat::cache::{self, EatResult};
+use crate::eat::report::{self, ReportError, ReportInput};
+use crate::eat::simulate::{self, CacheStatus, Resolved, SimulateError, SimulateSpec};
 use crate::sim::SimError;
 
 /// Arguments of `railquake simulate eat`.
@@ -31,6 +34,32 @@ pub struct EatArgs {
     /// Recompute even if sim-cache has a valid entry (the entry is replaced).
     #[arg(long)]
     pub force: bool,
+    /// Compute only shard K of N (0 <= K < N: every N-th job from K) and write it into `--out`,
+    /// for a batch engine's array job; then `--merge`.
+    #[arg(long, value_name = "K/N", requires = "out", conflicts_with_all = ["merge", "report"])]
+    pub shard: Option<ShardId>,
+    /// Directory for the shard file (`shard-K-of-N.json`).
+    #[arg(long, value_name = "DIR", requires = "shard")]
+    pub out: Option<PathBuf>,
+    /// Assemble the shard files in these directories into the sim-cache entry (bit-identical to a
+    /// one-machine run), then print as usual.
+    #[arg(long, value_name = "DIR", num_args = 1.., conflicts_with = "force")]
+    pub merge: Vec<PathBuf>,
+}
+
+impl EatArgs {
+    /// Arguments for the config at `config` (or the default), no options.
+    pub fn for_config(config: Option<PathBuf>) -> EatArgs {
+        EatArgs {
+            config,
+            json: false,
+            report: None,
+            force: false,
+            shard: None,
+            out: None,
+            merge: Vec::new(),
+        }
+    }
 }
 
 /// Why `simulate eat` failed.
@@ -50,9 +79,15 @@ pub enum EatCliError {
     /// The config is invalid.
     #[error(transparent)]
     Config(#[from] ConfigError),
+    /// The table could not be resolved.
+    #[error(transparent)]
+    Resolve(#[from] ResolveError),
     /// The table could not be computed.
     #[error(transparent)]
     Simulate(#[from] SimulateError),
+    /// A shard could not be computed or merged.
+    #[error(transparent)]
+    Shard(#[from] ShardError),
     /// The report could not be written.
     #[error(transparent)]
     Report(#[from] ReportError),
@@ -64,10 +99,11 @@ pub enum EatCliError {
 impl EatCliError {
     /// Whether the user's input is at fault (exit code 2) rather than the run (1).
     pub fn is_usage(&self) -> bool {
-        matches!(
-            self,
-            EatCliError::NotSimulate { .. } | EatCliError::Config(_)
-        )
+        match self {
+            EatCliError::NotSimulate { .. } | EatCliError::Config(_) => true,
+            EatCliError::Resolve(e) => e.exit_code() == 2,
+            _ => false,
+        }
     }
 }
 
@@ -100,21 +136,20 @@ pub struct EatOutcome {
     pub ready_s: f64,
 }
 
-/// Resolves the config's simulated EAT (progress bar on stderr when it is a terminal).
-pub fn resolve(args: &EatArgs) -> Result<EatOutcome, EatCliError> {
-    let t0 = Instant::now();
-    let spec = match Config::eat_spec(args.config.as_deref())? {
-        EatSpec::Simulate(spec) => *spec,
-        EatSpec::Other(source) => {
-            return Err(EatCliError::NotSimulate {
-                config: args.config.as_ref().map_or_else(
-                    || crate::config::DEFAULT_CONFIG_NAME.to_owned(),
-                    |p| p.display().to_string(),
-                ),
-                eat_source: source.as_str(),
-            });
-        }
-    };
+/// The config, parsed, and its simulation spec (an error for other EAT sources).
+fn parse(args: &EatArgs) -> Result<(ParsedConfig, SimulateSpec), EatCliError> {
+    let parsed = ParsedConfig::load(args.config.as_deref())?;
+    match parsed.eat_spec() {
+        EatSpec::Simulate(spec) => Ok((parsed, *spec)),
+        EatSpec::Other(source) => Err(EatCliError::NotSimulate {
+            config: parsed.source_name().to_owned(),
+            eat_source: source.as_str(),
+        }),
+    }
+}
+
+/// A progress bar on stderr when it is a terminal.
+fn progress_bar() -> indicatif::ProgressBar {
     let bar = if std::io::stderr().is_terminal() {
         indicatif::ProgressBar::with_draw_target(None, indicatif::ProgressDrawTarget::stderr())
     } else {
@@ -126,11 +161,37 @@ pub fn resolve(args: &EatArgs) -> Result<EatOutcome, EatCliError> {
         )
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
+    bar
+}
+
+/// Resolves the config's simulated EAT (progress bar on stderr when it is a terminal); with
+/// `--merge`, from the shard files.
+pub fn resolve(args: &EatArgs) -> Result<EatOutcome, EatCliError> {
+    let t0 = Instant::now();
+    let (parsed, spec) = parse(args)?;
+    if !args.merge.is_empty() {
+        return merge(args, spec, t0);
+    }
+    let bar = progress_bar();
     let progress = |done: usize, total: usize| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
     };
-    let resolved = simulate::resolve_with(&spec, &progress, args.force)?;
+    let policy = if args.force {
+        CachePolicy::Force
+    } else {
+        CachePolicy::ReadWrite
+    };
+    let resolved = match super::resolve(parsed, &policy, &progress)? {
+        Resolution::Ready {
+            simulated: Some(r), ..
+        } => *r,
+        _ => {
+            return Err(EatCliError::Simulate(SimulateError::Key(
+                "the simulated table was not resolved".into(),
+            )));
+        }
+    };
     bar.finish_and_clear();
     Ok(EatOutcome {
         spec,
@@ -139,24 +200,88 @@ pub fn resolve(args: &EatArgs) -> Result<EatOutcome, EatCliError> {
     })
 }
 
+/// The model and the cache key; a model or ground-motion file that cannot be read is the config's
+/// fault (exit status 2).
+fn model_and_key(
+    args: &EatArgs,
+    spec: &SimulateSpec,
+) -> Result<(crate::sim::Model, String), EatCliError> {
+    let bad = |e: SimulateError| {
+        EatCliError::Config(ConfigError::Simulate {
+            file: args.config.as_ref().map_or_else(
+                || crate::config::DEFAULT_CONFIG_NAME.to_owned(),
+                |p| p.display().to_string(),
+            ),
+            message: e.to_string(),
+        })
+    };
+    let model = simulate::load_model(spec).map_err(|e| bad(e.into()))?;
+    let key = simulate::cache_key(spec, &model).map_err(bad)?;
+    Ok((model, key))
+}
+
+/// `--merge`: the shards assembled, derived and stored like a one-machine run.
+fn merge(args: &EatArgs, spec: SimulateSpec, t0: Instant) -> Result<EatOutcome, EatCliError> {
+    let (_, key) = model_and_key(args, &spec)?;
+    let sweep = shard::merge(&spec, &key, &args.merge)?;
+    let result = simulate::derive_result(&spec, sweep, t0.elapsed().as_secs_f64())?;
+    let table = simulate::table_for(&result, &key)?;
+    let (path, status) = match cache::store(
+        &spec.cache_dir,
+        &key,
+        crate::sim::SIM_MODEL_VERSION,
+        &result,
+    ) {
+        Ok(p) => (p, CacheStatus::Miss(Some("merged from shards".into()))),
+        Err(e) => {
+            tracing::warn!(error = %e, "merged EAT(V) not cached");
+            (
+                cache::path_of(&spec.cache_dir, &key),
+                CacheStatus::NotStored(e.to_string()),
+            )
+        }
+    };
+    Ok(EatOutcome {
+        spec,
+        resolved: Resolved {
+            table,
+            result,
+            key,
+            cache: status,
+            path,
+        },
+        ready_s: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// `--shard K/N --out DIR`: computes the shard and writes its file; returns the file.
+pub fn run_shard(
+    args: &EatArgs,
+    id: ShardId,
+    out: &std::path::Path,
+) -> Result<PathBuf, EatCliError> {
+    let (_, spec) = parse(args)?;
+    let (model, key) = model_and_key(args, &spec)?;
+    let eval = simulate::evaluator(&spec, &model)?;
+    let bar = progress_bar();
+    let progress = |done: usize, total: usize| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    };
+    let path = shard::compute(&spec, &eval, &key, id, out, &progress)?;
+    bar.finish_and_clear();
+    Ok(path)
+}
+
 /// `hit` or `miss`.
 fn cache_word(c: &CacheStatus) -> &'static str {
     match c {
         CacheStatus::Hit => "hit",
-        CacheStatus::Miss(_) => "miss",
+        CacheStatus::Miss(_) | CacheStatus::NotStored(_) => "miss",
     }
 }
 
-/// `hit`, `miss`, or `miss (recomputed: why)`.
-fn cache_text(c: &CacheStatus) -> String {
-    match c {
-        CacheStatus::Hit => "hit".to_owned(),
-        CacheStatus::Miss(None) => "miss".to_owned(),
-        CacheStatus::Miss(Some(why)) => format!("miss (recomputed: {why})"),
-    }
-}
-
-fn curve_json(c: &[super::derive::CurvePoint]) -> serde_json::Value {
+fn curve_json(c: &[crate::eat::derive::CurvePoint]) -> serde_json::Value {
     json!(
         c.iter()
             .map(|p| json!({"speed_kmh": p.speed_kmh, "pga_gal": p.pga_gal, "reached": p.reached}))
@@ -191,12 +316,22 @@ pub fn to_json(o: &EatOutcome) -> serde_json::Value {
         "simplify": r.simplify,
         "settings": r.sweep.settings,
         "runs": r.sweep.runs.len(),
+        "simulations": r.sweep.simulations,
         "wall_s": r.wall_s,
         "ready_s": o.ready_s,
     })
 }
 
 fn run(args: &EatArgs, out: &mut dyn Write) -> Result<(), EatCliError> {
+    if let (Some(id), Some(dir)) = (args.shard, &args.out) {
+        let path = run_shard(args, id, dir)?;
+        if args.json {
+            writeln!(out, "{}", json!({"shard": path, "k": id.k, "n": id.n}))?;
+        } else {
+            writeln!(out, "wrote         {}", path.display())?;
+        }
+        return Ok(());
+    }
     let o = resolve(args)?;
     let files = match &args.report {
         Some(dir) => report::write(
@@ -229,8 +364,8 @@ fn run(args: &EatArgs, out: &mut dyn Write) -> Result<(), EatCliError> {
     )?;
     writeln!(
         out,
-        "sweep         {} runs over {} speeds x {} ground motions, computed in {:.1} s",
-        r.sweep.runs.len(),
+        "sweep         {} simulations over {} speeds x {} ground motions, computed in {:.1} s",
+        r.sweep.simulations,
         r.sweep.settings.speeds_kmh.len(),
         r.sweep.records.len(),
         r.wall_s
