@@ -49,6 +49,13 @@ pub enum SimulateCommand {
         #[arg(long, default_value_t = 0.25)]
         step_m: f64,
     },
+    /// Linear stability of one vehicle on rigid straight track: critical (hunting) speed, hunting
+    /// frequency and the standing car's car-body modes.
+    Stability {
+        /// Machine-readable output.
+        #[arg(long)]
+        json: bool,
+    },
     /// Compute (or load from sim-cache) the config's EAT(V) and print it; optionally write a report
     /// with plots.
     Eat(crate::eat::cli::EatArgs),
@@ -371,6 +378,11 @@ pub fn run(args: &SimulateArgs, out: &mut dyn Write) -> Result<(), SimError> {
             }
             f.flush().map_err(io_err(&p))?;
             writeln!(out, "wrote {} rows to {p}", n + 1).map_err(io_err(o))?;
+        }
+        SimulateCommand::Stability { json } => {
+            let inputs = super::stability::StabilityInputs::from_model(&model);
+            let report = super::stability::analyse(&inputs)?;
+            super::stability::write_report(&report, *json, out).map_err(io_err(o))?;
         }
         SimulateCommand::Eat(_) => {}
     }

@@ -30,6 +30,7 @@ pub mod ground;
 pub mod indices;
 pub mod integrator;
 pub mod irregularity;
+pub mod stability;
 pub mod sweep;
 pub mod vehicle;
 
