@@ -67,10 +67,16 @@ pub struct StabilityInputs {
     pub creep_lateral_spin_n_m: f64,
     /// Kalker f33 per wheel at the static load, N·m² (0: no spin creep).
     pub creep_spin_n_m2: f64,
-    /// Yaw damper per side of each bogie (longitudinal, at `half_yaw_damper_span_m`).
+    /// Yaw damper per side of each bogie (longitudinal, at `half_yaw_damper_span_m`), linearised:
+    /// its low-speed (first-stage) damping in series with its mount stiffness.
     pub yaw_damper: Maxwell,
-    /// Secondary lateral damper per side of each bogie (at the air springs).
+    /// Secondary lateral damper, the total per bogie (lateral, car body to bogie at the secondary
+    /// plane), linearised as the yaw damper.
     pub secondary_lateral_damper: Maxwell,
+    /// Anti-roll bar per bogie: roll moment per relative car-body–bogie roll, N·m/rad (0: none).
+    pub anti_roll_bar_stiffness_n_m_per_rad: f64,
+    /// Wheelset spin (axle) inertia for the gyroscopic yaw moment, kg·m² (0: not modelled).
+    pub wheelset_spin_inertia_kg_m2: f64,
 }
 
 /// Lateral gravitational stiffness of a wheelset, N/m: with contact angles δ = δ0 ± ε·y/a0 the
@@ -103,7 +109,10 @@ impl StabilityInputs {
             creep_lateral_spin_n_m: 0.0,
             creep_spin_n_m2: 0.0,
             yaw_damper: Maxwell::pure(v.yaw_damper_n_s_per_m),
-            secondary_lateral_damper: Maxwell::pure(v.secondary_lateral_damping_n_s_per_m),
+            // vehicle.toml gives the damping per side (two per bogie).
+            secondary_lateral_damper: Maxwell::pure(2.0 * v.secondary_lateral_damping_n_s_per_m),
+            anti_roll_bar_stiffness_n_m_per_rad: 0.0,
+            wheelset_spin_inertia_kg_m2: 0.0,
         }
     }
 
@@ -119,6 +128,14 @@ impl StabilityInputs {
             ),
             ("creep_lateral_spin_n_m", self.creep_lateral_spin_n_m),
             ("creep_spin_n_m2", self.creep_spin_n_m2),
+            (
+                "anti_roll_bar_stiffness_n_m_per_rad",
+                self.anti_roll_bar_stiffness_n_m_per_rad,
+            ),
+            (
+                "wheelset_spin_inertia_kg_m2",
+                self.wheelset_spin_inertia_kg_m2,
+            ),
             ("yaw_damper", self.yaw_damper.damping_n_s_per_m),
             (
                 "secondary_lateral_damper",
@@ -209,6 +226,8 @@ pub struct StabilityModel {
     k_creep: DMatrix<f64>,
     /// Creep damping at V = 1 m/s (scales with 1/V).
     c_creep_1: DMatrix<f64>,
+    /// Gyroscopic yaw–lateral coupling at V = 1 m/s (scales with V).
+    c_gyro_1: DMatrix<f64>,
     /// Maxwell elements: elongation row, series stiffness, damping.
     maxwell: Vec<(DVector<f64>, f64, f64)>,
     /// Floor depth below the car-body CG and half bogie spacing (the floor measuring points), m.
@@ -243,7 +262,12 @@ fn link_row(a: usize, ra: [f64; 3], b: usize, rb: [f64; 3], dir: usize) -> [f64;
 }
 
 /// Adds the linear creep and gravitational forces of the wheelset whose slots start at `s` (columns
-/// `col`, `usize::MAX` for constrained slots): generalised force −k_creep·q − c_creep_1·q̇/V.
+/// `col`, `usize::MAX` for constrained slots): generalised force −k_creep·q − c_creep_1·q̇/V, and
+/// the gyroscopic yaw moment −c_gyro_1·V·q̇.
+///
+/// Gyroscopic term: the axle spins at V/r0 with angular momentum H = I_spin·V/r0 about y; its roll
+/// follows the coned treads on the rails, φ = λ·y/a0, so the yaw equation gains −H·φ̇ =
+/// −(I_spin·λ/(r0·a0))·V·ẏ (from M = dH/dt with Ω × H; the roll reaction goes to the rails).
 #[allow(clippy::needless_range_loop)] // Slot indices are the physics numbering.
 fn add_wheelset_creep(
     inp: &StabilityInputs,
@@ -251,6 +275,7 @@ fn add_wheelset_creep(
     s: usize,
     k_creep: &mut DMatrix<f64>,
     c_creep_1: &mut DMatrix<f64>,
+    c_gyro_1: &mut DMatrix<f64>,
 ) {
     let v = &inp.vehicle;
     let (a0, r0) = (v.half_contact_span_m, v.wheel_radius_m);
@@ -301,9 +326,10 @@ fn add_wheelset_creep(
             }
         }
     }
-    // The gravitational stiffness, lateral.
+    // The gravitational stiffness, lateral, and the gyroscopic yaw moment.
     let iy = col[s + Y];
     k_creep[(iy, iy)] += inp.gravitational_stiffness_n_per_m;
+    c_gyro_1[(col[s + YAW], iy)] += inp.wheelset_spin_inertia_kg_m2 * lam / (r0 * a0);
 }
 
 impl StabilityModel {
@@ -371,8 +397,26 @@ impl StabilityModel {
                 }
             }
         };
-        // Secondary suspension and yaw dampers, per bogie and side.
+        // Secondary suspension and yaw dampers, per bogie and side; the secondary lateral damper and
+        // the anti-roll bar, per bogie.
         for bogie in 1..=2 {
+            let ra = [bx[bogie], 0.0, -v.body_cg_above_secondary_m];
+            let rb = [0.0, 0.0, v.secondary_above_bogie_cg_m];
+            add(
+                restrict(&link_row(0, ra, bogie, rb, 1)),
+                0.0,
+                0.0,
+                Some(inp.secondary_lateral_damper),
+            );
+            let mut roll = [0.0; VEHICLE_SLOTS];
+            roll[ROLL] = 1.0;
+            roll[bogie * SLOTS + ROLL] = -1.0;
+            add(
+                restrict(&roll),
+                inp.anti_roll_bar_stiffness_n_m_per_rad,
+                0.0,
+                None,
+            );
             for side in [1.0, -1.0] {
                 let ra = [
                     bx[bogie],
@@ -391,12 +435,11 @@ impl StabilityModel {
                 ];
                 let cc = [0.0, 0.0, v.secondary_vertical_damping_n_s_per_m];
                 for dir in 0..3 {
-                    let mw = (dir == 1).then_some(inp.secondary_lateral_damper);
                     add(
                         restrict(&link_row(0, ra, bogie, rb, dir)),
                         kk[dir],
                         cc[dir],
-                        mw,
+                        None,
                     );
                 }
                 let ra = [
@@ -452,6 +495,7 @@ impl StabilityModel {
         // Creep and gravitational forces on the wheelsets (generalised force = −K_c q − C_c q̇/V).
         let mut k_creep = DMatrix::zeros(n, n);
         let mut c_creep_1 = DMatrix::zeros(n, n);
+        let mut c_gyro_1 = DMatrix::zeros(n, n);
         if !standing {
             for ws in 0..4 {
                 add_wheelset_creep(
@@ -460,6 +504,7 @@ impl StabilityModel {
                     (FIRST_WHEELSET + ws) * SLOTS,
                     &mut k_creep,
                     &mut c_creep_1,
+                    &mut c_gyro_1,
                 );
             }
         }
@@ -470,6 +515,7 @@ impl StabilityModel {
             c,
             k_creep,
             c_creep_1,
+            c_gyro_1,
             maxwell,
             floor_points_m: (v.floor_below_body_cg_m, v.half_bogie_spacing_m),
         })
@@ -497,7 +543,8 @@ impl StabilityModel {
         ]));
         let mut k_creep = DMatrix::zeros(2, 2);
         let mut c_creep_1 = DMatrix::zeros(2, 2);
-        add_wheelset_creep(inp, &col, s, &mut k_creep, &mut c_creep_1);
+        let mut c_gyro_1 = DMatrix::zeros(2, 2);
+        add_wheelset_creep(inp, &col, s, &mut k_creep, &mut c_creep_1, &mut c_gyro_1);
         Ok(StabilityModel {
             dofs,
             mass,
@@ -505,6 +552,7 @@ impl StabilityModel {
             c: DMatrix::zeros(2, 2),
             k_creep,
             c_creep_1,
+            c_gyro_1,
             maxwell: Vec::new(),
             floor_points_m: (v.floor_below_body_cg_m, v.half_bogie_spacing_m),
         })
@@ -567,7 +615,7 @@ impl StabilityModel {
         let ns = 2 * n + nm;
         let mut kt = &self.k + &self.k_creep;
         let ct = if speed_m_s > 0.0 {
-            &self.c + &self.c_creep_1 / speed_m_s
+            &self.c + &self.c_creep_1 / speed_m_s + &self.c_gyro_1 * speed_m_s
         } else {
             self.c.clone()
         };
