@@ -6,6 +6,15 @@
 //! longitudinal springs; the span start is the fixed bearing) on a pier top or an abutment. Pier bases
 //! are fixed. Node DOFs are `[u, v, w, θx, θy, θz]` with x along the track, y lateral (left), z up.
 //!
+//! Span 1's first vertical mode (4.64 Hz with `config/model/bridge.toml`) lies below spans 2–9's
+//! (5.06–5.12 Hz) on purpose: the bearings sit 2.1 m below the girder axis, so end rotation moves the
+//! bearing point longitudinally. At the abutment the fixed bearing holds it against rigid ground: the
+//! span's longitudinal mode (girder mass on 2 × 1 GN/m, ≈ 6.8 Hz) lies above the vertical one and
+//! pushes it down; on a pier the fixed bearing rides on the pier's longitudinal flexibility (those
+//! modes are at ≈ 2.9 Hz, below) and the vertical mode is pushed up. With the bearings on the axis
+//! all spans have 4.98–5.03 Hz, below the 5.14 Hz pinned-beam formula by the vertical flexibility of
+//! the 4 × 5 GN/m bearings. OpenSees gives the same (tests/sim_opensees.rs).
+//!
 //! The deck motion seen by the wheels is carried as a "field" of five beam coordinates per girder
 //! node, `[w, dw/dx, v, dv/dx, θx]`, interpolated with the element's own shape functions.
 

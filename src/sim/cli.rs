@@ -1,5 +1,6 @@
-//! The `railquake simulate` subcommands for users who study one case: bridge modes, one run, and a
-//! sample of the track irregularity. `main` only parses and dispatches to [`run`].
+//! The `railquake simulate` subcommands for users who study one case: bridge modes, one run, a
+//! sample of the track irregularity, and the vehicle's linear stability. `main` only parses and
+//! dispatches to [`run`].
 
 use std::io::Write;
 use std::path::{Path, PathBuf};

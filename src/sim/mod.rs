@@ -15,7 +15,9 @@
 //! - [`ground`]: record readers, baseline correction, scaling, resampling, synthetic motions.
 //! - [`integrator`]: Zhai's explicit method (the run) and Newmark (reference solutions).
 //! - [`engine`]: the coupled time loop and the run result; [`indices`]: filters and peak trackers.
-//! - [`cli`]: `railquake simulate modes | run | irregularity`.
+//! - [`stability`]: the vehicle linearised on rigid straight track: eigenvalues, critical speed,
+//!   car-body modes (an independent check of [`vehicle`] and [`contact`]).
+//! - [`cli`]: `railquake simulate modes | run | irregularity | stability`.
 //!
 //! **Architecture invariants:** the time-stepping loop in [`engine`] does not allocate; every buffer
 //! is sized before the first step. No function here reads a clock except to report `wall_s`, which
