@@ -1,6 +1,7 @@
-//! The `railquake simulate` subcommands for users who study one case: bridge modes, one run, and a
-//! sample of the track irregularity. `main` only parses and dispatches to [`run`] (and `simulate eat`
-//! to `railquake::pipeline::cli`, which sits above the simulator).
+//! The `railquake simulate` subcommands for users who study one case: bridge modes, one run, a
+//! sample of the track irregularity, and the vehicle's linear stability. `main` only parses and
+//! dispatches to [`run`] (and `simulate eat` to `railquake::pipeline::cli`, which sits above the
+//! simulator).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -50,6 +51,13 @@ pub enum SimulateCommand {
         /// Output step, m.
         #[arg(long, default_value_t = 0.25)]
         step_m: f64,
+    },
+    /// Linear stability of one vehicle on rigid straight track: critical (hunting) speed, hunting
+    /// frequency and the standing car's car-body modes.
+    Stability {
+        /// Machine-readable output.
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -378,6 +386,11 @@ pub fn run(args: &SimulateArgs, out: &mut dyn Write) -> Result<(), SimError> {
             }
             f.flush().map_err(io_err(&p))?;
             writeln!(out, "wrote {} rows to {p}", n + 1).map_err(io_err(o))?;
+        }
+        SimulateCommand::Stability { json } => {
+            let inputs = super::stability::StabilityInputs::from_model(&model);
+            let report = super::stability::analyse(&inputs)?;
+            super::stability::write_report(&report, *json, out).map_err(io_err(o))?;
         }
     }
     Ok(())
