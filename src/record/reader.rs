@@ -6,8 +6,8 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use mcap::read::Options;
 use mcap::records::{Metadata, Record};
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
 use super::RecordError;
 use super::schema::{
@@ -22,38 +22,119 @@ pub(crate) struct Scanned {
     pub messages: Vec<mcap::Message<'static>>,
     /// `Some` when the file ended before its footer (or a record was damaged).
     pub stopped_by: Option<String>,
+    /// The scan read every record up to the footer and the closing magic (`finish()` ran).
+    pub complete: bool,
 }
 
 /// Scans a file's bytes from the start; never fails, stops at the first unreadable record.
-pub(crate) fn scan(buf: &[u8]) -> Scanned {
+///
+/// Records come from mcap's sans-IO linear reader (which bounds record and chunk lengths by the
+/// file) and are parsed only once [`strings_fit`] has checked them: mcap's record parser reserves a
+/// string's declared length (up to 4 GiB) before reading it, so one corrupted length in a 1 KB file
+/// would otherwise allocate gigabytes (found by tests/fuzz_parsers.rs).
+pub(crate) fn scan(file: &[u8]) -> Scanned {
+    let (sound, unsound) = sound_prefix(file);
+    let buf = &file[..sound];
     let mut metadata = Vec::new();
-    if let Ok(lr) = mcap::read::LinearReader::new_with_options(buf, Options::IgnoreEndMagic.into())
-    {
-        for r in lr {
-            match r {
-                Ok(Record::Metadata(m)) => metadata.push(m),
-                Ok(_) => {}
-                Err(_) => break,
-            }
-        }
-    }
     let mut messages = Vec::new();
     let mut stopped_by = None;
-    match mcap::MessageStream::new_with_options(buf, Options::IgnoreEndMagic.into()) {
-        Ok(stream) => {
-            for m in stream {
-                match m {
-                    Ok(m) => messages.push(m),
-                    Err(e) => {
-                        stopped_by = Some(e.to_string());
-                        break;
-                    }
-                }
+    let mut schemas: HashMap<u16, Arc<mcap::Schema<'static>>> = HashMap::new();
+    let mut channels: HashMap<u16, Arc<mcap::Channel<'static>>> = HashMap::new();
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_skip_end_magic(true)
+            .with_record_length_limit(buf.len()),
+    );
+    let mut fed = 0;
+    let mut footer = false;
+    while let Some(event) = reader.next_event() {
+        let (opcode, data) = match event {
+            Ok(LinearReadEvent::ReadRequest(n)) => {
+                let n = n.min(buf.len() - fed);
+                reader.insert(n).copy_from_slice(&buf[fed..fed + n]);
+                reader.notify_read(n);
+                fed += n;
+                continue;
             }
+            Ok(LinearReadEvent::Record { opcode, data }) => (opcode, data),
+            Err(e) => {
+                stopped_by = Some(e.to_string());
+                break;
+            }
+        };
+        if !strings_fit(opcode, data) {
+            stopped_by = Some(format!(
+                "record 0x{opcode:02x}: a string length exceeds the record"
+            ));
+            break;
         }
-        Err(e) => stopped_by = Some(e.to_string()),
+        let record = match mcap::parse_record(opcode, data) {
+            Ok(r) => r,
+            Err(e) => {
+                stopped_by = Some(e.to_string());
+                break;
+            }
+        };
+        match record {
+            Record::Metadata(m) => metadata.push(m),
+            Record::Schema { header, data } => {
+                let schema = mcap::Schema {
+                    id: header.id,
+                    name: header.name,
+                    encoding: header.encoding,
+                    data: data.into_owned().into(),
+                };
+                schemas.insert(header.id, Arc::new(schema));
+            }
+            Record::Channel(c) => {
+                let schema = match c.schema_id {
+                    0 => None,
+                    id => match schemas.get(&id) {
+                        Some(s) => Some(s.clone()),
+                        None => {
+                            stopped_by = Some(format!(
+                                "channel {} names schema {id}, which was not defined",
+                                c.id
+                            ));
+                            break;
+                        }
+                    },
+                };
+                let channel = mcap::Channel {
+                    id: c.id,
+                    topic: c.topic,
+                    schema,
+                    message_encoding: c.message_encoding,
+                    metadata: c.metadata,
+                };
+                channels.insert(c.id, Arc::new(channel));
+            }
+            Record::Message { header, data } => {
+                let Some(channel) = channels.get(&header.channel_id) else {
+                    stopped_by = Some(format!(
+                        "message on channel {}, which was not defined",
+                        header.channel_id
+                    ));
+                    break;
+                };
+                messages.push(mcap::Message {
+                    channel: channel.clone(),
+                    sequence: header.sequence,
+                    log_time: header.log_time,
+                    publish_time: header.publish_time,
+                    data: data.into_owned().into(),
+                });
+            }
+            Record::Footer(_) => footer = true,
+            _ => {}
+        }
     }
-    if stopped_by.is_none() && !matches!(mcap::Summary::read(buf), Ok(Some(_))) {
+    if stopped_by.is_none() {
+        stopped_by = unsound;
+    }
+    // Not `mcap::Summary::read`: its summary parser has the same unchecked string reservations.
+    let complete = stopped_by.is_none() && footer && buf.ends_with(mcap::MAGIC);
+    if stopped_by.is_none() && !complete {
         // The scan ended cleanly at a record boundary, but the writer never finished the file.
         stopped_by =
             Some("the file ends without a summary and footer (writer did not finish)".to_owned());
@@ -62,7 +143,126 @@ pub(crate) fn scan(buf: &[u8]) -> Scanned {
         metadata,
         messages,
         stopped_by,
+        complete,
     }
+}
+
+/// The length of the file's prefix up to the first uncompressed chunk whose inner records overrun
+/// it (mcap 0.26's linear reader underflows on one: a panic, or garbage in a release build), and
+/// why it ends there. Walks the top-level record framing only.
+fn sound_prefix(buf: &[u8]) -> (usize, Option<String>) {
+    let frame = |at: usize| -> Option<(u8, &[u8])> {
+        let op = *buf.get(at)?;
+        let len = u64::from_le_bytes(buf.get(at + 1..at + 9)?.try_into().ok()?);
+        let end = (at + 9).checked_add(usize::try_from(len).ok()?)?;
+        Some((op, buf.get(at + 9..end)?))
+    };
+    let mut at = mcap::MAGIC.len();
+    while let Some((op, body)) = frame(at) {
+        if op == mcap::records::op::CHUNK && !uncompressed_chunk_is_sound(body) {
+            let why = format!("chunk at byte {at}: its records overrun the chunk");
+            return (at, Some(why));
+        }
+        at += 9 + body.len();
+    }
+    (buf.len(), None)
+}
+
+/// A chunk record body: compressed ones are checked by the decompressor; the records of an
+/// uncompressed one must tile its `records` field exactly.
+fn uncompressed_chunk_is_sound(body: &[u8]) -> bool {
+    let field = |at: usize, n: usize| body.get(at..at.checked_add(n)?);
+    let Some(clen) = field(28, 4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]])) else {
+        return false;
+    };
+    let at = 32 + clen as usize;
+    if field(32, clen as usize).is_none_or(|c| !c.is_empty()) {
+        return true;
+    }
+    let Some(rlen) =
+        field(at, 8).and_then(|b| usize::try_from(u64::from_le_bytes(b.try_into().ok()?)).ok())
+    else {
+        return false;
+    };
+    let Some(mut records) = field(at + 8, rlen) else {
+        return false;
+    };
+    while !records.is_empty() {
+        let Some(len) = records
+            .get(1..9)
+            .and_then(|b| usize::try_from(u64::from_le_bytes(b.try_into().ok()?)).ok())
+            .and_then(|l| l.checked_add(9))
+        else {
+            return false;
+        };
+        match records.get(len..) {
+            Some(rest) => records = rest,
+            None => return false,
+        }
+    }
+    true
+}
+
+/// Whether every length-prefixed string (and string map) of an MCAP record lies inside the record
+/// (MCAP spec, "Records"). Other fields are read incrementally by mcap and need no check.
+fn strings_fit(opcode: u8, body: &[u8]) -> bool {
+    struct Fields<'a>(&'a [u8]);
+    impl Fields<'_> {
+        fn skip(&mut self, n: usize) -> Option<()> {
+            self.0 = self.0.get(n..)?;
+            Some(())
+        }
+        fn len_u32(&mut self) -> Option<usize> {
+            let v = u32::from_le_bytes(self.0.get(..4)?.try_into().ok()?);
+            self.skip(4)?;
+            usize::try_from(v).ok()
+        }
+        fn string(&mut self) -> Option<()> {
+            let n = self.len_u32()?;
+            self.skip(n)
+        }
+        fn string_map(&mut self) -> Option<()> {
+            let n = self.len_u32()?;
+            let mut map = Fields(self.0.get(..n)?);
+            while !map.0.is_empty() {
+                map.string()?;
+                map.string()?;
+            }
+            self.skip(n)
+        }
+    }
+    use mcap::records::op;
+    let mut f = Fields(body);
+    let ok = match opcode {
+        op::HEADER => f.string().and_then(|()| f.string()),
+        op::SCHEMA => f
+            .skip(2)
+            .and_then(|()| f.string())
+            .and_then(|()| f.string()),
+        op::CHANNEL => f
+            .skip(4)
+            .and_then(|()| f.string())
+            .and_then(|()| f.string())
+            .and_then(|()| f.string_map()),
+        op::CHUNK => f.skip(28).and_then(|()| f.string()),
+        op::CHUNK_INDEX => f
+            .skip(32)
+            .and_then(|()| f.len_u32())
+            .and_then(|n| f.skip(n + 8))
+            .and_then(|()| f.string()),
+        op::ATTACHMENT => f
+            .skip(16)
+            .and_then(|()| f.string())
+            .and_then(|()| f.string()),
+        op::ATTACHMENT_INDEX => f
+            .skip(40)
+            .and_then(|()| f.string())
+            .and_then(|()| f.string()),
+        op::METADATA => f.string().and_then(|()| f.string_map()),
+        op::METADATA_INDEX => f.skip(16).and_then(|()| f.string()),
+        _ => Some(()),
+    };
+    ok.is_some()
 }
 
 /// One recorded message.
@@ -185,8 +385,8 @@ pub fn read_episode(path: &Path) -> Result<EpisodeData, RecordError> {
             source: mcap::McapError::BadMagic,
         });
     }
-    let complete = matches!(mcap::Summary::read(&buf), Ok(Some(_)));
     let s = scan(&buf);
+    let complete = s.complete;
     let mut metadata = BTreeMap::new();
     for m in s.metadata {
         metadata.insert(m.name, m.metadata);

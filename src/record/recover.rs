@@ -123,11 +123,12 @@ pub fn recover_file(part: &Path) -> Result<RecoveredFile, RecordError> {
             stopped_by: Some("no MCAP header".to_owned()),
         });
     }
-    if let Ok(Some(summary)) = mcap::Summary::read(&buf) {
+    let scanned = scan(&buf);
+    if scanned.complete {
         let to = dir.join(format!("{stem}.mcap"));
         std::fs::rename(part, &to).map_err(|e| io("rename", e))?;
         sync_dir(&to);
-        let messages = summary.stats.map_or(0, |s| s.message_count);
+        let messages = scanned.messages.len() as u64;
         tracing::info!(from = %part.display(), to = %to.display(), messages, "complete episode file renamed");
         return Ok(RecoveredFile {
             from: part.to_owned(),
@@ -137,7 +138,6 @@ pub fn recover_file(part: &Path) -> Result<RecoveredFile, RecordError> {
             stopped_by: None,
         });
     }
-    let scanned = scan(&buf);
     let to = dir.join(format!("{stem}-recovered.mcap"));
     let tmp = dir.join(format!("{stem}-recovered.mcap.recover-tmp"));
     let tmp_io = |op, source| RecordError::Io {

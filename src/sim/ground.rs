@@ -214,7 +214,8 @@ pub fn parse_peer_at2(text: &str, path: &str, name: &str) -> Result<Record, SimE
         )
     })?;
     let npts = npts as usize;
-    let mut accel_gal = Vec::with_capacity(npts);
+    // The header is not trusted with the allocation: a value takes at least two bytes of text.
+    let mut accel_gal = Vec::with_capacity(npts.min(text.len() / 2));
     for (i, line) in lines.iter().enumerate().skip(4) {
         for tok in line.split_whitespace() {
             let v: f64 = tok
