@@ -330,7 +330,7 @@ fn record_readers_survive_mutated_records() {
         "m/s2",
         "gal",
     ];
-    let mut rng = ChaCha8Rng::seed_from_u64(0x6E0_4D);
+    let mut rng = ChaCha8Rng::seed_from_u64(0x0006_E04D);
     let (mut ok, mut err) = (0u64, 0u64);
     for i in 0..cases() {
         let seed = &seeds[rng.random_range(0..seeds.len())];
@@ -414,7 +414,7 @@ fn engine_survives_arbitrary_payload_bit_patterns() {
     let ids: Vec<u32> = cfg.sensors.iter().map(|s| s.id).collect();
     let t0: u64 = 1_797_062_400_000_000_000;
     let mut engine = Engine::new(&cfg, t0, 1);
-    let mut rng = ChaCha8Rng::seed_from_u64(0x1CE0_4E2);
+    let mut rng = ChaCha8Rng::seed_from_u64(0x01CE_04E2);
     let mut now = t0;
     for i in 0..cases() {
         now += rng.random_range(0..20_000_000);
