@@ -13,4 +13,5 @@ pub mod record;
 pub mod replay;
 pub mod service;
 pub mod sim;
+pub mod trust;
 pub mod types;

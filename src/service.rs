@@ -49,6 +49,9 @@ pub enum ServiceError {
     /// An input adapter ended for good.
     #[error(transparent)]
     Input(#[from] crate::io::input::InputError),
+    /// A config, model or sim-cache path others can write (src/trust.rs).
+    #[error(transparent)]
+    Trust(#[from] crate::trust::TrustError),
 }
 
 /// The daemon's clock: UNIX time at start plus monotonic time since, so it never jumps.
@@ -860,6 +863,7 @@ fn log_action(a: &Action, health_logged: &mut u64) {
 /// `railquake run`: starts the daemon, tells systemd it is ready, pings the watchdog while the hot
 /// loop is alive, and stops on SIGINT/SIGTERM with a last heartbeat.
 pub fn run(cfg: Config) -> Result<HotSummary, ServiceError> {
+    crate::trust::check(&cfg)?;
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()

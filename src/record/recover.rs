@@ -150,7 +150,15 @@ pub fn recover_file(part: &Path) -> Result<RecoveredFile, RecordError> {
         path: tmp.clone(),
         source,
     };
-    let file = std::fs::File::create(&tmp).map_err(|e| tmp_io("create", e))?;
+    let file = std::os::unix::fs::OpenOptionsExt::mode(
+        std::fs::OpenOptions::new()
+            .write(true)
+            .create(true)
+            .truncate(true),
+        super::writer::EPISODE_FILE_MODE,
+    )
+    .open(&tmp)
+    .map_err(|e| tmp_io("create", e))?;
     let mut w = mcap::WriteOptions::new()
         .compression(Some(mcap::Compression::Zstd))
         .compression_threads(0)

@@ -8,6 +8,7 @@
 use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::fs::File;
 use std::io::{BufWriter, Write};
+use std::os::unix::fs::OpenOptionsExt;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
@@ -16,6 +17,9 @@ use std::time::{Duration, Instant, SystemTime};
 
 use mcap::records::{MessageHeader, Metadata};
 use serde::Serialize;
+
+/// Episodes are readable by the daemon's group only (README, "Trust model").
+pub const EPISODE_FILE_MODE: u32 = 0o640;
 
 use super::schema::{self, ChannelKind};
 use super::{Compression, RecordMsg, RecorderSettings, RecorderStats, Shared, stats_of};
@@ -862,6 +866,7 @@ fn create_part(s: &RecorderSettings, base: &str) -> Result<(File, PathBuf, PathB
             match std::fs::OpenOptions::new()
                 .write(true)
                 .create_new(true)
+                .mode(EPISODE_FILE_MODE)
                 .open(&part)
             {
                 Ok(f) => break (f, part),

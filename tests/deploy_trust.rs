@@ -1,0 +1,163 @@
+//! Deployment and trust-model checks on the host: the packaged config is the default one with the
+//! packaged paths only; `railquake run` refuses a config or sim cache others can write (src/trust.rs);
+//! episode files, finished and recovered, are 0640 (README, "Trust model").
+#![allow(clippy::unwrap_used)] // Test code: a panic is a failed test with its line.
+
+mod record_support;
+
+use std::os::unix::fs::PermissionsExt;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use railquake::config::{Config, DEFAULT_CONFIG_TOML};
+use railquake::eat::EatTable;
+use railquake::record::{RecordMsg, Recorder, RecorderSettings};
+use record_support::{Quake, T0, run, test_config};
+
+const PACKAGED: &str = include_str!("../deploy/railquake.toml");
+
+#[test]
+fn packaged_config_is_the_default_with_the_packaged_paths() {
+    let strip = |t: &str| -> Vec<String> {
+        t.lines()
+            .filter(|l| !l.starts_with('#'))
+            .map(str::to_owned)
+            .collect()
+    };
+    let (default, packaged) = (strip(DEFAULT_CONFIG_TOML), strip(PACKAGED));
+    let extra: Vec<&String> = packaged.iter().filter(|l| !default.contains(l)).collect();
+    assert_eq!(
+        extra,
+        [
+            "cache_dir = \"/var/lib/railquake/sim-cache\"   # packaged: the shipped entry and any recompute",
+            "dir = \"/var/lib/railquake/episodes\"",
+        ],
+        "deploy/railquake.toml drifted from config/railquake.toml"
+    );
+    let missing: Vec<&String> = default.iter().filter(|l| !packaged.contains(l)).collect();
+    assert_eq!(missing, [&"dir = \"episodes\"".to_owned()]);
+    Config::from_toml_with_eat(PACKAGED, "deploy/railquake.toml", EatTable::paper()).unwrap();
+}
+
+fn paper_config(dir: &Path) -> std::path::PathBuf {
+    let text = DEFAULT_CONFIG_TOML
+        .replacen("source = \"simulate\"", "source = \"paper\"", 1)
+        .replacen("dir = \"episodes\"", "dir = \"ep\"", 1)
+        .replacen(
+            "service_prefix = \"railquake\"",
+            "service_prefix = \"rq-trust\"",
+            1,
+        );
+    let path = dir.join("railquake.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// Runs `railquake run` and expects it to exit on its own (a refusal) within a minute.
+fn run_expecting_refusal(config: &Path) -> (i32, String) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_railquake"))
+        .args(["run", "--config"])
+        .arg(config)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            let mut err = String::new();
+            std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+            return (status.code().unwrap_or(-1), err);
+        }
+        if Instant::now() > deadline {
+            child.kill().unwrap();
+            child.wait().unwrap();
+            panic!("railquake run started from an untrusted config instead of refusing");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn daemon_refuses_a_config_others_can_write() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = paper_config(dir.path());
+    std::fs::set_permissions(&config, std::fs::Permissions::from_mode(0o666)).unwrap();
+    let (code, err) = run_expecting_refusal(&config);
+    assert_ne!(code, 0);
+    assert!(
+        err.contains("writable by other users") && err.contains("railquake.toml"),
+        "{err}"
+    );
+}
+
+#[test]
+fn daemon_refuses_a_sim_cache_others_can_write() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = dir.path().join("cache");
+    std::fs::create_dir(&cache).unwrap();
+    // The committed entry of the embedded model, so the config resolves without a sweep.
+    for e in std::fs::read_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join("sim-cache")).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), cache.join(e.file_name())).unwrap();
+    }
+    let text = DEFAULT_CONFIG_TOML
+        .replacen(
+            "# cache_dir = \"sim-cache\"",
+            &format!("cache_dir = {:?}", cache.display().to_string()),
+            1,
+        )
+        .replacen(
+            "service_prefix = \"railquake\"",
+            "service_prefix = \"rq-trust2\"",
+            1,
+        );
+    let config = dir.path().join("railquake.toml");
+    std::fs::write(&config, text).unwrap();
+    std::fs::set_permissions(&cache, std::fs::Permissions::from_mode(0o777)).unwrap();
+    let (code, err) = run_expecting_refusal(&config);
+    assert_ne!(code, 0);
+    assert!(
+        err.contains("sim-cache directory") && err.contains("writable by other users"),
+        "{err}"
+    );
+}
+
+#[test]
+fn episode_files_are_0640_finished_and_recovered() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = test_config();
+    let mut settings = RecorderSettings::from_config(&cfg, "test", T0);
+    settings.dir = dir.path().to_owned();
+    let (handle, thread) = Recorder::spawn(settings).unwrap();
+    let quake = Quake {
+        start_s: 1.5,
+        dur_s: 2.0,
+        amp_gal: 80.0,
+    };
+    run(&cfg, T0, 8.0, Some(300.0), &[quake], &mut |m| {
+        handle.send(m)
+    });
+    handle.send(RecordMsg::Shutdown);
+    let summary = thread.join().unwrap();
+    assert!(!summary.files.is_empty());
+    // A copy left as an interrupted `.part` (as after kill -9) goes through recovery.
+    let part = dir.path().join("crashed.mcap.part");
+    let bytes = std::fs::read(&summary.files[0]).unwrap();
+    std::fs::write(&part, &bytes[..bytes.len() / 2]).unwrap();
+    railquake::record::recover_dir(dir.path()).unwrap();
+    let mut seen = 0;
+    for e in std::fs::read_dir(dir.path()).unwrap() {
+        let p = e.unwrap().path();
+        if p == part || !p.to_string_lossy().ends_with(".mcap") {
+            continue;
+        }
+        seen += 1;
+        let mode = std::fs::metadata(&p).unwrap().permissions().mode() & 0o777;
+        // The process umask can only remove bits; the test's is 022 or stricter.
+        assert_eq!(mode & !0o640, 0, "{} is {mode:04o}", p.display());
+        assert_eq!(mode & 0o600, 0o600, "{} is {mode:04o}", p.display());
+    }
+    assert!(seen >= 2, "{seen} episode files");
+}
