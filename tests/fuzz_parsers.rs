@@ -639,3 +639,13 @@ fn mcap_chunk_record_overrunning_its_chunk_stops_the_scan() {
     let why = ep.stopped_by.unwrap();
     assert!(why.contains("overrun"), "{why}");
 }
+
+/// Regression (found by this fuzzer): a record with a subnormal time step (`DT= 1e-320`, accepted
+/// as positive) overflowed the sample index in `Record::at` (a panic in debug builds).
+#[test]
+fn record_with_a_subnormal_time_step_interpolates_to_zero_outside() {
+    let text = at2_seed().replace("DT=   .0100", "DT= 1e-320");
+    let r = parse_record(&text, "tiny.at2", "tiny").unwrap();
+    assert_eq!(r.at(1.0), 0.0);
+    assert!(r.at(0.0).is_finite());
+}

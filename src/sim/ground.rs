@@ -86,9 +86,10 @@ impl Record {
             return 0.0;
         }
         let u = t_s / self.dt_s;
+        // Saturating: a subnormal time step puts `u` at infinity (found by tests/fuzz_parsers.rs).
         let i = u.floor() as usize;
-        if i + 1 >= self.accel_gal.len() {
-            return if i + 1 == self.accel_gal.len() && u == i as f64 {
+        if i.saturating_add(1) >= self.accel_gal.len() {
+            return if i.saturating_add(1) == self.accel_gal.len() && u == i as f64 {
                 self.accel_gal[i]
             } else {
                 0.0
