@@ -154,8 +154,9 @@ fn sound_prefix(buf: &[u8]) -> (usize, Option<String>) {
     let frame = |at: usize| -> Option<(u8, &[u8])> {
         let op = *buf.get(at)?;
         let len = u64::from_le_bytes(buf.get(at + 1..at + 9)?.try_into().ok()?);
-        let end = (at + 9).checked_add(usize::try_from(len).ok()?)?;
-        Some((op, buf.get(at + 9..end)?))
+        // A truncated last record is checked as far as it goes.
+        let end = (at + 9).saturating_add(usize::try_from(len).unwrap_or(usize::MAX));
+        Some((op, buf.get(at + 9..end.min(buf.len()))?))
     };
     let mut at = mcap::MAGIC.len();
     while let Some((op, body)) = frame(at) {
@@ -184,10 +185,11 @@ fn uncompressed_chunk_is_sound(body: &[u8]) -> bool {
     else {
         return false;
     };
-    let Some(mut records) = field(at + 8, rlen) else {
-        return false;
-    };
-    while !records.is_empty() {
+    // The records present (the chunk may be truncated); each must lie within the declared field.
+    let mut records = body.get(at + 8..).unwrap_or_default();
+    records = &records[..records.len().min(rlen)];
+    let mut declared = rlen;
+    while records.len() >= 9 {
         let Some(len) = records
             .get(1..9)
             .and_then(|b| usize::try_from(u64::from_le_bytes(b.try_into().ok()?)).ok())
@@ -195,9 +197,13 @@ fn uncompressed_chunk_is_sound(body: &[u8]) -> bool {
         else {
             return false;
         };
+        if len > declared {
+            return false;
+        }
+        declared -= len;
         match records.get(len..) {
             Some(rest) => records = rest,
-            None => return false,
+            None => return true,
         }
     }
     true
