@@ -16,4 +16,5 @@ pub mod replay;
 pub mod service;
 pub mod sim;
 pub mod status;
+pub mod trust;
 pub mod types;

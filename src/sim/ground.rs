@@ -87,9 +87,10 @@ impl Record {
             return 0.0;
         }
         let u = t_s / self.dt_s;
+        // Saturating: a subnormal time step puts `u` at infinity (found by tests/fuzz_parsers.rs).
         let i = u.floor() as usize;
-        if i + 1 >= self.accel_gal.len() {
-            return if i + 1 == self.accel_gal.len() && u == i as f64 {
+        if i.saturating_add(1) >= self.accel_gal.len() {
+            return if i.saturating_add(1) == self.accel_gal.len() && u == i as f64 {
                 self.accel_gal[i]
             } else {
                 0.0
@@ -227,7 +228,8 @@ pub fn parse_peer_at2(text: &str, path: &str, name: &str) -> Result<Record, SimE
         )
     })?;
     let npts = npts as usize;
-    let mut accel_gal = Vec::with_capacity(npts);
+    // The header is not trusted with the allocation: a value takes at least two bytes of text.
+    let mut accel_gal = Vec::with_capacity(npts.min(text.len() / 2));
     for (i, line) in lines.iter().enumerate().skip(4) {
         for tok in line.split_whitespace() {
             let v: f64 = tok
