@@ -230,7 +230,7 @@ impl Rates {
     fn of(model: &Model) -> Rates {
         let v = &model.vehicle;
         let c = &model.track.contact;
-        let table = ContactTable::build(&c.profiles, v.wheel_radius_m);
+        let table = ContactTable::shared(&c.profiles, v.wheel_radius_m);
         let p0 = v.static_wheel_load_n();
         // Dynamic loads up to 3·P0 raise the Hertz and tangential stiffness; the stiffest contact of
         // the table (smallest G, largest ellipse) bounds both.
@@ -313,7 +313,7 @@ impl Simulator {
         model.validate()?;
         let bridge = BridgeModel::build(&model.bridge)?;
         let table =
-            ContactTable::build(&model.track.contact.profiles, model.vehicle.wheel_radius_m);
+            ContactTable::shared(&model.track.contact.profiles, model.vehicle.wheel_radius_m);
         let p0_n = model.vehicle.static_wheel_load_n();
         // Centred wheelset: the normal force N0 = P0/cos γ0 carries the static load; its vertical
         // approach is the normal approach / cos γ0.
@@ -324,7 +324,7 @@ impl Simulator {
             model: model.clone(),
             bridge,
             layout,
-            table: std::sync::Arc::new(table),
+            table,
             static_approach_m,
             p0_n,
         })

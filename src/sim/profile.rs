@@ -16,6 +16,9 @@
 //! The tables are for the LEFT wheel; by symmetry the right wheel at displacement u is the left
 //! wheel at −u. Yaw of the wheelset is not a table dimension (small-yaw approximation).
 
+use std::sync::{Arc, Mutex};
+
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::SimError;
@@ -411,7 +414,43 @@ pub struct Contact {
     pub f_unit: [f64; 4],
 }
 
+/// Tables built in this process, by their inputs (see [`ContactTable::shared`]).
+type TableMemo = Vec<(ProfileParams, u64, Arc<ContactTable>)>;
+static TABLES: Mutex<TableMemo> = Mutex::new(Vec::new());
+/// How many tables the memo keeps (a model and a few variants of it; the oldest goes first).
+const TABLES_KEPT: usize = 8;
+
 impl ContactTable {
+    /// The table for these inputs, built once per process and shared: a model's validation (the
+    /// time-step check), its simulator and its stability analysis all use the same one. The table
+    /// is a pure function of its inputs, so sharing it changes no result.
+    pub fn shared(p: &ProfileParams, r0_m: f64) -> Arc<ContactTable> {
+        let key = r0_m.to_bits();
+        let find = |memo: &TableMemo| {
+            memo.iter()
+                .find(|(q, r, _)| *r == key && q == p)
+                .map(|(_, _, t)| Arc::clone(t))
+        };
+        // A poisoned lock only means another thread panicked while holding it; the memo itself
+        // is always consistent (entries are pushed whole).
+        if let Some(t) = find(&TABLES.lock().unwrap_or_else(|e| e.into_inner())) {
+            return t;
+        }
+        // Built outside the lock: the build runs on rayon's pool, whose workers may ask for a
+        // table themselves. Two threads may then build the same table once each; the first stored
+        // is kept.
+        let built = Arc::new(ContactTable::build(p, r0_m));
+        let mut memo = TABLES.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(t) = find(&memo) {
+            return t;
+        }
+        if memo.len() == TABLES_KEPT {
+            memo.remove(0);
+        }
+        memo.push((p.clone(), key, Arc::clone(&built)));
+        built
+    }
+
     /// Builds the tables for nominal rolling radius `r0_m` from the profile parameters.
     pub fn build(p: &ProfileParams, r0_m: f64) -> ContactTable {
         let beta = (1.0 / p.rail_inclination_one_in).atan();
@@ -443,11 +482,24 @@ impl ContactTable {
             q.0 += shift;
             q.1 -= top;
         }
-        let rail_at = |y: f64| -> Option<(f64, f64)> {
+        // The rail samples' lateral coordinates increase strictly (the steepest flank, dz/ds = ±20,
+        // stays below the 1:40 inclination's 40), so the search below is a plain ordered search.
+        // `hint` is where the previous search ended: the wheel samples of one gap scan query nearby
+        // points in order, so a short walk from the hint finds the same index as `partition_point`
+        // (the first sample at or beyond y) with a fraction of its comparisons.
+        let rail_at = |y: f64, hint: &mut usize| -> Option<(f64, f64)> {
             if y < pts[0].0 || y > pts[n_rail - 1].0 {
                 return None;
             }
-            let i = pts.partition_point(|q| q.0 < y).clamp(1, n_rail - 1);
+            let mut c = (*hint).min(n_rail);
+            while c > 0 && pts[c - 1].0 >= y {
+                c -= 1;
+            }
+            while c < n_rail && pts[c].0 < y {
+                c += 1;
+            }
+            *hint = c;
+            let i = c.clamp(1, n_rail - 1);
             let (a, b) = (pts[i - 1], pts[i]);
             let w = (y - a.0) / (b.0 - a.0);
             Some((a.1 + w * (b.1 - a.1), if w < 0.5 { a.2 } else { b.2 }))
@@ -468,12 +520,13 @@ impl ContactTable {
         let min_gap = |y: f64, phi: f64, side: f64| -> (f64, usize) {
             let (sp, cp) = phi.sin_cos();
             let mut best = (f64::INFINITY, 0usize);
+            let mut hint = 0usize;
             for (i, &(s, w)) in wheel.iter().enumerate() {
                 let l = side * (taping + s);
                 let yy = y + l * cp - w * sp;
                 let zz = l * sp + w * cp;
                 // Mirror the right side onto the left rail.
-                if let Some((zr, _)) = rail_at(side * yy) {
+                if let Some((zr, _)) = rail_at(side * yy, &mut hint) {
                     let g = zz - zr;
                     if g < best.0 {
                         best = (g, i);
@@ -490,29 +543,32 @@ impl ContactTable {
         let mut roll = Vec::with_capacity(n);
         let mut lift_centre = 0.0;
         let a0 = taping;
-        let mut raw = Vec::with_capacity(n);
-        for j in 0..n {
-            let y = (u0 + du * j as f64) * 1000.0;
-            // Roll such that both wheels touch: the gap difference is monotone in roll.
-            let (mut lo, mut hi) = (-0.05f64, 0.05f64);
-            for _ in 0..50 {
-                let mid = 0.5 * (lo + hi);
-                let d = min_gap(y, mid, 1.0).0 - min_gap(y, mid, -1.0).0;
-                // Positive roll lifts the left wheel: the left gap grows with roll.
-                if d > 0.0 {
-                    hi = mid;
-                } else {
-                    lo = mid;
+        // Each displacement is independent: the rows are computed in parallel and collected in
+        // order, so the table is the same bit for bit on any number of threads.
+        let raw: Vec<(f64, f64, f64, usize)> = (0..n)
+            .into_par_iter()
+            .map(|j| {
+                let y = (u0 + du * j as f64) * 1000.0;
+                // Roll such that both wheels touch: the gap difference is monotone in roll.
+                let (mut lo, mut hi) = (-0.05f64, 0.05f64);
+                for _ in 0..50 {
+                    let mid = 0.5 * (lo + hi);
+                    let d = min_gap(y, mid, 1.0).0 - min_gap(y, mid, -1.0).0;
+                    // Positive roll lifts the left wheel: the left gap grows with roll.
+                    if d > 0.0 {
+                        hi = mid;
+                    } else {
+                        lo = mid;
+                    }
                 }
-            }
-            let phi = 0.5 * (lo + hi);
-            let (gl, il) = min_gap(y, phi, 1.0);
-            // The wheelset centre sinks by the gap: z0 = −gap (mm).
-            let z0 = -gl;
-            raw.push((y, phi, z0, il));
-            if 2 * j + 1 == n {
-                lift_centre = z0;
-            }
+                let phi = 0.5 * (lo + hi);
+                let (gl, il) = min_gap(y, phi, 1.0);
+                // The wheelset centre sinks by the gap: z0 = −gap (mm).
+                (y, phi, -gl, il)
+            })
+            .collect();
+        if n % 2 == 1 {
+            lift_centre = raw[n / 2].2;
         }
         let e_mod = p.young_modulus_pa;
         let nu = p.poisson_ratio;
@@ -524,7 +580,7 @@ impl ContactTable {
             let l = taping + s;
             let w = -(r0 + s1002_mm(s));
             let yy = y + l * phi.cos() - w * phi.sin();
-            let rail_k = rail_at(yy).map_or(0.0, |r| r.1);
+            let rail_k = rail_at(yy, &mut 0).map_or(0.0, |r| r.1);
             // Wheel surface slope in the track frame (dZ/dY = −F′, rotated by the roll).
             let gamma = (-f1).atan() + phi;
             let r_roll = r0 + s1002_mm(s);

@@ -106,7 +106,7 @@ impl StabilityInputs {
     pub fn from_model(model: &Model) -> StabilityInputs {
         let v = &model.vehicle;
         let c = &model.track.contact;
-        let table = ContactTable::build(&c.profiles, v.wheel_radius_m);
+        let table = ContactTable::shared(&c.profiles, v.wheel_radius_m);
         let amp = EQUIVALENT_CONICITY_AMPLITUDE_M;
         let p0 = v.static_wheel_load_n();
         let centre = table.left_at(0.0);
