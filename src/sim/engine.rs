@@ -801,7 +801,8 @@ impl Simulator {
                         // approach × cos γ; its lateral component −side·N·sin γ is the gravitational
                         // stiffness on the tread and the flange force at the flange.
                         let n = hertz_force(delta * cg.cos_g, cg.hertz_g);
-                        let n23 = n.cbrt() * n.cbrt();
+                        let n13 = n.cbrt();
+                        let n23 = n13 * n13;
                         let dy = x[s + Y] - (y_track + side * 0.5 * irr[3]);
                         let f_fl = flange_force(
                             side,
