@@ -1821,7 +1821,10 @@ pub fn run(cfg: Config) -> Result<HotSummary, ServiceError> {
         ..StartOptions::default()
     };
     let mut daemon = Daemon::start(cfg, opts)?;
-    let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
+    let _ = sd_notify::notify(&[
+        sd_notify::NotifyState::Ready,
+        sd_notify::NotifyState::Status("running: EAT(V) loaded, hot path ready"),
+    ]);
     let watchdog = sd_notify::watchdog_enabled();
     let stop = rt.block_on(async {
         let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())

@@ -426,6 +426,49 @@ fn package_installs_the_user_the_directories_the_conffile_and_the_cache_entry() 
     ok("/usr/bin/railquake", &["check-config", "--config", CONFIG]);
 }
 
+/// The start timeout of [`ready_only_after_the_eat_table_is_loaded`]'s computing start, s: longer
+/// than ExecStartPre plus the daemon's way to its first sweep message under TCG, far shorter than
+/// the sweep.
+const START_TIMEOUT_S: u64 = 90;
+
+/// A runtime drop-in that sets the unit's `TimeoutStartSec`, removed again on drop (also when the
+/// test fails), so that no other test sees it.
+struct StartTimeout;
+
+impl StartTimeout {
+    const DIR: &'static str = "/run/systemd/system/railquake.service.d";
+
+    fn set(timeout: Duration) -> StartTimeout {
+        std::fs::create_dir_all(Self::DIR).unwrap();
+        std::fs::write(
+            format!("{}/start-timeout.conf", Self::DIR),
+            format!("[Service]\nTimeoutStartSec={}s\n", timeout.as_secs()),
+        )
+        .unwrap();
+        ok("systemctl", &["daemon-reload"]);
+        // systemd prints the value as "1min 30s".
+        let (m, s) = (timeout.as_secs() / 60, timeout.as_secs() % 60);
+        let shown = match (m, s) {
+            (0, s) => format!("{s}s"),
+            (m, 0) => format!("{m}min"),
+            (m, s) => format!("{m}min {s}s"),
+        };
+        assert_eq!(
+            prop(UNIT, "TimeoutStartUSec"),
+            shown,
+            "the drop-in is in effect"
+        );
+        StartTimeout
+    }
+}
+
+impl Drop for StartTimeout {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(Self::DIR);
+        let _ = systemctl(&["daemon-reload"]);
+    }
+}
+
 #[test]
 #[ignore = "needs the systemd VM: run by tests/vm/run-systemd-tests"]
 fn ready_only_after_the_eat_table_is_loaded() {
@@ -441,7 +484,11 @@ fn ready_only_after_the_eat_table_is_loaded() {
     );
     assert!(cfg.contains("bisection_steps = 5"));
     std::fs::write(CONFIG, cfg).unwrap();
+    // A start timeout far shorter than the computation: the daemon extends it from every sweep
+    // progress message (EXTEND_TIMEOUT_USEC), so the unit must still be activating after it.
+    let _short = StartTimeout::set(Duration::from_secs(START_TIMEOUT_S));
     let cursor = Cursor::now();
+    let started = Instant::now();
     ok("systemctl", &["start", "--no-block", UNIT]);
     let pid = wait_for(
         "the main process (computing EAT(V))",
@@ -451,9 +498,22 @@ fn ready_only_after_the_eat_table_is_loaded() {
             (pid != 0).then_some(pid)
         },
     );
-    // Longer than WatchdogSec: the watchdog only runs once the unit is up.
-    let t0 = Instant::now();
-    while t0.elapsed() < Duration::from_secs(8) {
+    let status = wait_for(
+        "the sweep's progress in the unit's status line",
+        Duration::from_secs(START_TIMEOUT_S),
+        || {
+            let s = prop(UNIT, "StatusText");
+            s.contains("computing EAT(V)").then_some(s)
+        },
+    );
+    println!(
+        "sweep status after {:.1} s: {status}",
+        started.elapsed().as_secs_f64()
+    );
+    // Beyond the start timeout (and WatchdogSec: the watchdog only runs once the unit is up).
+    let until =
+        Duration::from_secs(START_TIMEOUT_S + 15).max(started.elapsed() + Duration::from_secs(8));
+    while started.elapsed() < until {
         assert_eq!(
             (active_state(), prop(UNIT, "SubState")),
             ("activating".to_owned(), "start".to_owned()),
@@ -466,6 +526,7 @@ fn ready_only_after_the_eat_table_is_loaded() {
     assert!(heartbeat().is_none(), "a heartbeat before READY");
     assert!(cursor.find("hot path ready").is_none());
     ok("systemctl", &["stop", UNIT]);
+    drop(_short);
 
     // The shipped cache entry: `systemctl start` returns once READY=1 came, and by then the table
     // is loaded (the heartbeat names the simulated table of the shipped cache entry).

@@ -367,11 +367,15 @@ pub fn compute_and_store(
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<Resolved, SimulateError> {
     let Miss { key, path, reason } = miss;
+    let jobs = spec.sweep.speeds_kmh.len() * spec.motions.len();
     tracing::info!(
         key = %&key[..16],
-        jobs = spec.sweep.speeds_kmh.len() * spec.motions.len(),
+        jobs,
         "computing EAT(V) with the simulator (sim-cache miss)"
     );
+    // Before the first job ends (the PGA-0 runs come first), so that a caller learns at once
+    // that a computation has begun.
+    progress(0, jobs);
     let t0 = Instant::now();
     let eval = evaluator(spec, model)?;
     let result = compute(spec, &eval, progress, t0)?;

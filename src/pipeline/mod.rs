@@ -164,10 +164,29 @@ pub fn cache_text(c: &CacheStatus) -> String {
     }
 }
 
-/// Resolves for `run` and `demo` (read-write), logging the sweep's progress by tenths.
+/// How long systemd's start timeout is extended from each sweep progress message, µs: more than
+/// any one job of the sweep takes (about 15 s on a loaded two-core machine for the default grid).
+/// A computation that stops making progress for this long fails the start.
+pub const SWEEP_EXTEND_TIMEOUT_USEC: u32 = 600_000_000;
+
+/// Tells systemd (when run under it) that the EAT(V) sweep is making progress: the unit's status
+/// line shows it, and the start timeout is extended by [`SWEEP_EXTEND_TIMEOUT_USEC`], so that
+/// `TimeoutStartSec` bounds a normal start, not the minutes of a cold computation.
+fn notify_sweep_progress(done: usize, total: usize) {
+    let status = format!("computing EAT(V): {done} of {total} sweep jobs done");
+    // Outside systemd this does nothing; a failure to notify is not a reason to stop computing.
+    let _ = sd_notify::notify(&[
+        sd_notify::NotifyState::ExtendTimeoutUsec(SWEEP_EXTEND_TIMEOUT_USEC),
+        sd_notify::NotifyState::Status(&status),
+    ]);
+}
+
+/// Resolves for `run` and `demo` (read-write), logging the sweep's progress by tenths and telling
+/// systemd of every job ([`notify_sweep_progress`]).
 pub fn resolve_for_run(parsed: ParsedConfig) -> Result<Config, ResolveError> {
     let last = std::sync::atomic::AtomicUsize::new(0);
     let progress = |done: usize, total: usize| {
+        notify_sweep_progress(done, total);
         let decile = done * 10 / total.max(1);
         if last.fetch_max(decile, std::sync::atomic::Ordering::Relaxed) < decile {
             tracing::info!(done, total, "EAT sweep progress");
