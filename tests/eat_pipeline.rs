@@ -70,6 +70,31 @@ fn a_bad_value_fails_before_any_sweep_on_a_cold_cache() {
     }
 }
 
+/// The time-step check needs the contact table, so loading a model does not make it (a cache hit
+/// stays fast); on a miss it runs before anything is computed, and an unstable step is a bad
+/// config (exit 2) naming the field, for `check-config` as for the commands that would compute.
+#[test]
+fn an_unstable_time_step_is_a_config_error_on_a_cold_cache() {
+    let (dir, _config) = setup();
+    let sim = dir.path().join("model/simulation.toml");
+    let t = std::fs::read_to_string(&sim).unwrap();
+    std::fs::write(&sim, edit(&t, "dt_s = 2.0e-4 ", "dt_s = 2.0e-3 ")).unwrap();
+    for cmd in [
+        vec!["check-config", "--config", "railquake.toml"],
+        vec!["check-config", "--compute", "--config", "railquake.toml"],
+        vec!["simulate", "eat", "--config", "railquake.toml"],
+    ] {
+        let out = railquake(&cmd, dir.path());
+        let err = text(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{cmd:?}: {err}");
+        assert!(
+            err.contains("integrator.dt_s") && err.contains("unstable"),
+            "{cmd:?}: {err}"
+        );
+        assert!(!cache_written(dir.path()), "{cmd:?}: sim-cache written");
+    }
+}
+
 #[test]
 fn check_config_reports_a_cold_cache_with_exit_3_and_compute_fills_it() {
     let (dir, _config) = setup();

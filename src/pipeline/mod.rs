@@ -130,6 +130,9 @@ pub fn resolve(
             Found::Miss(m) => m,
         }
     };
+    // A miss: the model is about to be simulated (or reported as needing it), so it must pass
+    // the time-step check too, as a config error.
+    model.validate().map_err(|e| bad(e.into()))?;
     if matches!(policy, CachePolicy::ReadOnly) {
         return Ok(Resolution::NotComputed {
             parsed: Box::new(parsed),

@@ -75,7 +75,8 @@ fn read_toml<T: serde::de::DeserializeOwned>(dir: &Path, name: &str) -> Result<T
 }
 
 impl Model {
-    /// Loads and validates the model from a directory holding the five TOML files.
+    /// Loads the model from a directory holding the five TOML files and checks every parameter
+    /// ([`Model::validate_parameters`]; the time-step check is [`Model::validate`]'s).
     pub fn load(dir: &Path) -> Result<Model, SimError> {
         let model = Model {
             vehicle: read_toml(dir, VEHICLE_FILE)?,
@@ -84,7 +85,7 @@ impl Model {
             solver: read_toml(dir, SIMULATION_FILE)?,
             ground: read_toml(dir, GROUND_FILE)?,
         };
-        model.validate()?;
+        model.validate_parameters()?;
         Ok(model)
     }
 
@@ -109,13 +110,22 @@ impl Model {
             solver: parse(SIMULATION_FILE, simulation)?,
             ground: parse(GROUND_FILE, ground)?,
         };
-        model.validate()?;
+        model.validate_parameters()?;
         Ok(model)
     }
 
     /// Checks every parameter for physical sense, and the time step for stability, before any
-    /// computation.
+    /// computation. The time-step check needs the contact table (a fraction of a second to
+    /// build); [`super::engine::Simulator::new`] makes it, and so does the EAT resolution on a
+    /// sim-cache miss before it computes or reports the miss. A cache hit needs neither: its
+    /// entry was computed from this very model, which passed the check then.
     pub fn validate(&self) -> Result<(), SimError> {
+        self.validate_parameters()?;
+        super::engine::check_time_step(self)
+    }
+
+    /// Checks every parameter for physical sense (what loading a model checks; no tables built).
+    pub fn validate_parameters(&self) -> Result<(), SimError> {
         self.vehicle.validate(VEHICLE_FILE)?;
         self.bridge.validate(BRIDGE_FILE)?;
         self.track.irregularity.validate(TRACK_FILE)?;
@@ -124,7 +134,6 @@ impl Model {
         for (name, site) in &self.ground.site {
             site.validate(GROUND_FILE, name)?;
         }
-        super::engine::check_time_step(self)?;
         Ok(())
     }
 
