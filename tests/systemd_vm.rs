@@ -427,9 +427,10 @@ fn package_installs_the_user_the_directories_the_conffile_and_the_cache_entry() 
 }
 
 /// The start timeout of [`ready_only_after_the_eat_table_is_loaded`]'s computing start, s: longer
-/// than ExecStartPre plus the daemon's way to its first sweep message under TCG, far shorter than
-/// the sweep.
-const START_TIMEOUT_S: u64 = 90;
+/// than ExecStartPre plus the daemon's way to its first sweep message under TCG (42 s in a run at
+/// load 3, before that message was moved ahead of the time-step check), far shorter than the
+/// sweep.
+const START_TIMEOUT_S: u64 = 120;
 
 /// A runtime drop-in that sets the unit's `TimeoutStartSec`, removed again on drop (also when the
 /// test fails), so that no other test sees it.

@@ -357,6 +357,11 @@ pub fn resolve_with(
     compute_and_store(spec, &model, miss, progress)
 }
 
+/// The number of (speed, ground motion) jobs of the spec's sweep.
+pub fn job_count(spec: &SimulateSpec) -> usize {
+    spec.sweep.speeds_kmh.len() * spec.motions.len()
+}
+
 /// Computes the table of a miss and stores the entry. A failed store is a warning: the computed
 /// table is returned all the same (status [`CacheStatus::NotStored`]), so that a read-only cache
 /// directory costs a recomputation at the next start, not the table.
@@ -367,15 +372,11 @@ pub fn compute_and_store(
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<Resolved, SimulateError> {
     let Miss { key, path, reason } = miss;
-    let jobs = spec.sweep.speeds_kmh.len() * spec.motions.len();
     tracing::info!(
         key = %&key[..16],
-        jobs,
+        jobs = job_count(spec),
         "computing EAT(V) with the simulator (sim-cache miss)"
     );
-    // Before the first job ends (the PGA-0 runs come first), so that a caller learns at once
-    // that a computation has begun.
-    progress(0, jobs);
     let t0 = Instant::now();
     let eval = evaluator(spec, model)?;
     let result = compute(spec, &eval, progress, t0)?;

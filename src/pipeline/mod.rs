@@ -130,6 +130,11 @@ pub fn resolve(
             Found::Miss(m) => m,
         }
     };
+    if !matches!(policy, CachePolicy::ReadOnly) {
+        // A computation begins: say so at once (under systemd this extends the start timeout),
+        // before the time-step check and the PGA-0 runs that come ahead of the first job.
+        progress(0, simulate::job_count(&spec));
+    }
     // A miss: the model is about to be simulated (or reported as needing it), so it must pass
     // the time-step check too, as a config error.
     model.validate().map_err(|e| bad(e.into()))?;
