@@ -525,6 +525,12 @@ impl ContactTable {
                 let l = side * (taping + s);
                 let yy = y + l * cp - w * sp;
                 let zz = l * sp + w * cp;
+                // The rail heights are at most 0 (the top), so this point's gap is at least zz:
+                // if that is no smaller than the best so far it cannot become the best, and the
+                // rail search is skipped (the result is the same).
+                if zz >= best.0 {
+                    continue;
+                }
                 // Mirror the right side onto the left rail.
                 if let Some((zr, _)) = rail_at(side * yy, &mut hint) {
                     let g = zz - zr;
