@@ -3,9 +3,14 @@
 //! `railquake inspect` and the offline replay.
 //!
 //! **Architecture invariant:** this is the only module that knows MCAP. The alarm path talks to it
-//! through [`RecorderHandle::send`], which never blocks and never allocates: when the queue is full
-//! the message is counted as dropped, and the recorder later writes a `/gap` record and an ERROR log
-//! line. A slow or full disk can never delay an alarm.
+//! through [`RecorderHandle::send`], which never blocks and never allocates: two bounded queues,
+//! one for samples and one for everything else (alarms, thresholds, health, mode, episode open and
+//! close, train reports, input faults, resets, heartbeats). When the sample queue is full a sample
+//! is counted as dropped, and the recorder later writes a `/gap` record and an ERROR log line. The
+//! control queue is never shared with samples and never dropped from: if it were ever full, the
+//! record takes a place in the sample queue instead (the samples give way), and only if both are
+//! full is it lost; both cases are counted and logged at ERROR. A slow or full disk can never delay
+//! an alarm.
 //!
 //! File life cycle: an episode is written as `<dir>/<UTC start, ISO 8601 basic>-<episode id>.mcap.part`,
 //! flushed chunk by chunk (so a `kill -9` leaves a file readable up to the last chunk), then
@@ -25,7 +30,7 @@ mod writer;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{SyncSender, TrySendError};
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -245,9 +250,16 @@ pub struct RecorderSettings {
     pub dir: PathBuf,
     /// Pre-trigger buffer, s.
     pub pre_s: f64,
-    /// Queue capacity, messages. At 1000 sensors × 200 Hz, 65 536 is 0.3 s of input.
+    /// Sample queue capacity, samples. At 1000 sensors × 200 Hz, 65 536 is 0.3 s of input.
     pub queue_capacity: usize,
-    /// Upper bound of the pre-trigger ring, messages (bounds its memory: about 140 B each).
+    /// Control queue capacity: every message that is not a sample (alarms, thresholds, health,
+    /// mode, episode open and close, train reports, input faults, resets, heartbeats). The
+    /// recorder takes messages from both queues in the order they were sent, so this queue holds
+    /// at most what is sent while the sample queue's backlog is written: 16 384 is a quarter of
+    /// the sample queue, and the recorder sheds samples once it is half full.
+    pub control_queue_capacity: usize,
+    /// Capacity of the pre-trigger ring, messages, allocated once and never exceeded (the ring's
+    /// memory is this times about 110 B; when it is full before `pre_s`, the oldest go first).
     pub ring_max_msgs: usize,
     /// How long the thread sleeps when the queue is empty. The queue must hold this long of input
     /// (2 ms of 1000 sensors at 200 Hz is 400 messages). The thread never parks in a blocking
@@ -280,10 +292,14 @@ impl RecorderSettings {
             dir: cfg.record.dir.clone(),
             pre_s: cfg.record.pre_s,
             queue_capacity: 65_536,
-            // Twice what pre_s of samples and train reports takes, plus room for actions.
+            control_queue_capacity: 16_384,
+            // A quarter more than pre_s of samples and train reports takes, plus room for actions:
+            // after a stall the engine clock holds back, so pre_s of it can hold more messages.
+            // The ring is allocated at this capacity once and never grows (a growing ring doubled
+            // its allocation under load: 2^21 → 2^22 entries, +213 MB of RSS in the first soak).
             ring_max_msgs: {
                 let rate_hz: f64 = cfg.sensors.iter().map(|s| s.rate_hz).sum::<f64>() + 100.0;
-                ((rate_hz * cfg.record.pre_s * 2.0) as usize).clamp(1 << 12, 1 << 24) + 4096
+                ((rate_hz * cfg.record.pre_s * 1.25) as usize).clamp(1 << 12, 1 << 24) + 4096
             },
             poll_interval: Duration::from_millis(2),
             flush_interval: Duration::from_secs(1),
@@ -318,6 +334,17 @@ impl RecorderSettings {
 /// Counters shared between the handle and the thread.
 #[derive(Debug, Default)]
 struct Shared {
+    /// Order of the next message sent (the recorder merges its two queues by it).
+    send_order: AtomicU64,
+    /// Messages in the control queue (sent, not yet taken by the recorder).
+    control_queued: AtomicU64,
+    /// Control messages that found the control queue full and went into the sample queue.
+    control_overflow_total: AtomicU64,
+    /// Control messages lost because both queues were full (or the recorder had stopped).
+    control_lost_total: AtomicU64,
+    /// Samples the recorder discarded unwritten to catch up with a backed-up control queue
+    /// (also counted in `dropped_total`).
+    samples_shed_total: AtomicU64,
     dropped_total: AtomicU64,
     dropped_pending: AtomicU64,
     written_msgs: AtomicU64,
@@ -333,8 +360,14 @@ struct Shared {
 /// A snapshot of the recorder's counters, for the status and logs.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct RecorderStats {
-    /// Messages dropped because the queue was full (each hole has a `/gap` record).
+    /// Samples dropped because the sample queue was full, or shed by the recorder to catch up with
+    /// the control queue (each hole has a `/gap` record).
     pub dropped_msgs: u64,
+    /// Control messages (alarms, state, episode open and close, heartbeats) that found the control
+    /// queue full and took a place in the sample queue instead (logged at ERROR; should be 0).
+    pub control_overflow_msgs: u64,
+    /// Control messages lost because both queues were full (logged at ERROR; should be 0).
+    pub control_lost_msgs: u64,
     /// MCAP messages written (a sample is two: `/accel` and `/pga`).
     pub written_msgs: u64,
     /// Of those, the messages on disk as of the last successful flush (readable after a crash).
@@ -351,31 +384,109 @@ pub struct RecorderStats {
     pub open_episode: Option<u64>,
 }
 
+/// A message in one of the recorder's queues, with its place in the order of sends.
+#[derive(Debug, Clone, Copy)]
+struct Queued {
+    order: u64,
+    msg: RecordMsg,
+}
+
+/// The receiving ends of the two queues.
+#[derive(Debug)]
+struct Queues {
+    samples: Receiver<Queued>,
+    control: Receiver<Queued>,
+    control_capacity: usize,
+}
+
+/// The two queues of a new recorder.
+fn queues(settings: &RecorderSettings, shared: Arc<Shared>) -> (RecorderHandle, Queues) {
+    let control_capacity = settings.control_queue_capacity.max(1);
+    let (samples_tx, samples) = std::sync::mpsc::sync_channel(settings.queue_capacity.max(1));
+    let (control_tx, control) = std::sync::mpsc::sync_channel(control_capacity);
+    (
+        RecorderHandle {
+            samples: samples_tx,
+            control: control_tx,
+            shared,
+        },
+        Queues {
+            samples,
+            control,
+            control_capacity,
+        },
+    )
+}
+
 /// The sending side, held by the alarm path. Cheap to clone.
 #[derive(Debug, Clone)]
 pub struct RecorderHandle {
-    tx: SyncSender<RecordMsg>,
+    samples: SyncSender<Queued>,
+    control: SyncSender<Queued>,
     shared: Arc<Shared>,
 }
 
 impl RecorderHandle {
-    /// Queues a message. Never blocks and never allocates: on a full queue (or a stopped recorder)
-    /// the message is counted as dropped and the recorder writes a `/gap` record for it.
+    /// Queues a message. Never blocks, never allocates, no system call (`try_send` on a bounded
+    /// channel whose receiver never parks: a few atomic operations). Samples go into the sample
+    /// queue: when it is full (or the recorder has stopped) the sample is counted as dropped and
+    /// the recorder writes a `/gap` record for it. Everything else goes into the control queue,
+    /// which samples never use; if it is full the message takes a place in the sample queue
+    /// instead, and only if that is full too is it lost (both counted; the recorder logs them at
+    /// ERROR).
     pub fn send(&self, msg: RecordMsg) {
-        match self.tx.try_send(msg) {
+        let q = Queued {
+            order: self.shared.send_order.fetch_add(1, Ordering::Relaxed),
+            msg,
+        };
+        if let RecordMsg::Sample { .. } = msg {
+            if self.samples.try_send(q).is_err() {
+                self.count_dropped_sample();
+            }
+            return;
+        }
+        // Counted before the send, so the recorder's decrement never comes first.
+        self.shared.control_queued.fetch_add(1, Ordering::Relaxed);
+        match self.control.try_send(q) {
             Ok(()) => {}
-            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
-                self.shared.dropped_pending.fetch_add(1, Ordering::Relaxed);
-                self.shared.dropped_total.fetch_add(1, Ordering::Relaxed);
+            Err(TrySendError::Full(q)) => {
+                self.shared.control_queued.fetch_sub(1, Ordering::Relaxed);
+                self.shared
+                    .control_overflow_total
+                    .fetch_add(1, Ordering::Relaxed);
+                if self.samples.try_send(q).is_err() {
+                    self.shared
+                        .control_lost_total
+                        .fetch_add(1, Ordering::Relaxed);
+                }
+            }
+            Err(TrySendError::Disconnected(_)) => {
+                self.shared.control_queued.fetch_sub(1, Ordering::Relaxed);
+                self.shared
+                    .control_lost_total
+                    .fetch_add(1, Ordering::Relaxed);
             }
         }
     }
 
-    /// Asks the recorder to finish its files and stop, waiting for room in the queue. For the
-    /// shutdown path only (it may block); then call [`RecorderThread::join`].
+    fn count_dropped_sample(&self) {
+        self.shared.dropped_pending.fetch_add(1, Ordering::Relaxed);
+        self.shared.dropped_total.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Asks the recorder to finish its files and stop, waiting for room in the control queue. For
+    /// the shutdown path only (it may block); then call [`RecorderThread::join`]. Messages sent
+    /// before it are written first.
     pub fn shutdown(&self) {
+        let q = Queued {
+            order: self.shared.send_order.fetch_add(1, Ordering::Relaxed),
+            msg: RecordMsg::Shutdown,
+        };
+        self.shared.control_queued.fetch_add(1, Ordering::Relaxed);
         // A send error means the thread is already gone; join reports why.
-        let _ = self.tx.send(RecordMsg::Shutdown);
+        if self.control.send(q).is_err() {
+            self.shared.control_queued.fetch_sub(1, Ordering::Relaxed);
+        }
     }
 
     /// The counters now.
@@ -388,6 +499,8 @@ fn stats_of(s: &Shared) -> RecorderStats {
     let open = s.open_episode.load(Ordering::Relaxed);
     RecorderStats {
         dropped_msgs: s.dropped_total.load(Ordering::Relaxed),
+        control_overflow_msgs: s.control_overflow_total.load(Ordering::Relaxed),
+        control_lost_msgs: s.control_lost_total.load(Ordering::Relaxed),
         written_msgs: s.written_msgs.load(Ordering::Relaxed),
         flushed_msgs: s.flushed_msgs.load(Ordering::Relaxed),
         unwritten_msgs: s.unwritten_msgs.load(Ordering::Relaxed),
@@ -423,20 +536,20 @@ impl RecorderThread {
 pub struct Recorder;
 
 impl Recorder {
-    /// Starts the recorder on its own thread (`railquake-rec`) behind a queue of
-    /// `settings.queue_capacity` messages. Applies retention once at start. A missing or unwritable
-    /// directory is not fatal here: it is reported (ERROR) and retried when an episode opens.
+    /// Starts the recorder on its own thread (`railquake-rec`) behind a sample queue of
+    /// `settings.queue_capacity` samples and a control queue of `settings.control_queue_capacity`
+    /// messages. Applies retention once at start. A missing or unwritable directory is not fatal
+    /// here: it is reported (ERROR) and retried when an episode opens.
     pub fn spawn(
         settings: RecorderSettings,
     ) -> Result<(RecorderHandle, RecorderThread), RecordError> {
-        let (tx, rx) = std::sync::mpsc::sync_channel(settings.queue_capacity.max(1));
         let shared = Arc::new(Shared::default());
-        let thread_shared = Arc::clone(&shared);
+        let (handle, rx) = queues(&settings, Arc::clone(&shared));
         let join = std::thread::Builder::new()
             .name("railquake-rec".to_owned())
-            .spawn(move || writer::run(settings, rx, thread_shared))
+            .spawn(move || writer::run(settings, rx, shared))
             .map_err(RecordError::Spawn)?;
-        Ok((RecorderHandle { tx, shared }, RecorderThread { join }))
+        Ok((handle, RecorderThread { join }))
     }
 }
 
@@ -468,60 +581,186 @@ mod tests {
         }
     }
 
-    /// A full queue drops without blocking, counts, and the recorder writes one `/gap` record with
-    /// the exact number dropped into the open episode.
+    fn alarm(i: u64) -> RecordMsg {
+        let t = 1_000_000_000 + i * 10_000_000;
+        RecordMsg::Action {
+            rx_ns: t,
+            action: Action::Alarm {
+                alarm: crate::types::BrakeAlarm {
+                    t_ns: t,
+                    sample_t_ns: t,
+                    episode_id: 4,
+                    train_id: 1,
+                    sensor_id: 1,
+                    level: 0,
+                    state: crate::types::AlarmState::Raised,
+                    pga_gal: 50.0,
+                    threshold_gal: 40.0,
+                    speed_kmh: i as f32,
+                },
+                cause: crate::alarm::AlarmCause::Exceedance,
+            },
+        }
+    }
+
+    fn opened() -> RecordMsg {
+        RecordMsg::Action {
+            rx_ns: 1_000_000_000,
+            action: Action::EpisodeOpened {
+                episode_id: 4,
+                t_ns: 1_000_000_000,
+                pre_from_ns: 0,
+                sensor_id: 1,
+                metric_gal: 9.0,
+            },
+        }
+    }
+
+    /// A handle and its queues with the given capacities, for a thread started later (or never).
+    fn handle_with(
+        s: &RecorderSettings,
+        samples: usize,
+        control: usize,
+    ) -> (RecorderHandle, Queues, Arc<Shared>) {
+        let mut s = s.clone();
+        s.queue_capacity = samples;
+        s.control_queue_capacity = control;
+        let shared = Arc::new(Shared::default());
+        let (h, q) = queues(&s, Arc::clone(&shared));
+        (h, q, shared)
+    }
+
+    /// The file's `/alarm` records (their `speed_kmh` is the index `alarm(i)` was made with) and
+    /// its `/gap` records' dropped counts.
+    fn alarms_and_gaps(path: &std::path::Path) -> (Vec<u64>, Vec<u64>, usize) {
+        let ep = reader::read_episode(path).unwrap();
+        let (mut alarms, mut gaps) = (Vec::new(), Vec::new());
+        for (_, d) in ep.decoded().unwrap() {
+            match d {
+                reader::Decoded::Alarm(a) => alarms.push(a.speed_kmh as u64),
+                reader::Decoded::Gap(g) => gaps.push(g.dropped),
+                _ => {}
+            }
+        }
+        let accel = ep
+            .messages
+            .iter()
+            .filter(|m| m.topic.starts_with("/accel/"))
+            .count();
+        (alarms, gaps, accel)
+    }
+
+    /// A full sample queue drops samples without blocking, counts them, and the recorder writes one
+    /// `/gap` record with the exact number dropped into the open episode. The episode's open
+    /// record is in the control queue and does not take a sample's place.
     #[test]
     fn full_queue_drops_are_counted_and_marked_with_a_gap_record() {
         let dir = tempfile::tempdir().unwrap();
-        let (tx, rx) = std::sync::mpsc::sync_channel(8);
-        let shared = Arc::new(Shared::default());
-        let handle = RecorderHandle {
-            tx,
-            shared: Arc::clone(&shared),
-        };
-        let open = Action::EpisodeOpened {
-            episode_id: 4,
-            t_ns: 1_000_000_000,
-            pre_from_ns: 0,
-            sensor_id: 1,
-            metric_gal: 9.0,
-        };
-        handle.send(RecordMsg::Action {
-            rx_ns: 1_000_000_000,
-            action: open,
-        });
-        for i in 0..20 {
-            handle.send(sample(i)); // The thread is not running yet: 7 fit, 13 are dropped.
-        }
-        assert_eq!(handle.stats().dropped_msgs, 13);
         let s = settings(dir.path());
+        let (handle, rx, shared) = handle_with(&s, 8, 16);
+        handle.send(opened());
+        for i in 0..20 {
+            handle.send(sample(i)); // The thread is not running yet: 8 fit, 12 are dropped.
+        }
+        assert_eq!(handle.stats().dropped_msgs, 12);
         let t = std::thread::spawn(move || writer::run(s, rx, shared));
         handle.shutdown();
         let summary = t.join().unwrap();
-        assert_eq!(summary.stats.dropped_msgs, 13);
+        assert_eq!(summary.stats.dropped_msgs, 12);
         assert_eq!(summary.files.len(), 1);
-        let ep = reader::read_episode(&summary.files[0]).unwrap();
-        let gaps: Vec<schema::GapMsg> = ep
-            .decoded()
-            .unwrap()
-            .into_iter()
-            .filter_map(|(_, d)| {
-                if let reader::Decoded::Gap(g) = d {
-                    Some(g)
-                } else {
-                    None
-                }
-            })
-            .collect();
-        assert_eq!(gaps.len(), 1);
-        assert_eq!((gaps[0].dropped, gaps[0].dropped_total), (13, 13));
+        let (alarms, gaps, accel) = alarms_and_gaps(&summary.files[0]);
+        assert!(alarms.is_empty());
+        assert_eq!(gaps, vec![12]);
+        assert_eq!(accel, 8);
+    }
+
+    /// The safety property of the two queues: samples flood a small sample queue while the
+    /// recorder runs (it is dropping: that is waited for, not assumed), with an alarm after every
+    /// 100 samples; every alarm record reaches the file, in order, and every dropped sample is in a
+    /// `/gap` record.
+    #[test]
+    fn every_alarm_record_reaches_the_file_while_the_sample_queue_drops() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut s = settings(dir.path());
+        s.queue_capacity = 16;
+        let (handle, thread) = Recorder::spawn(s).unwrap();
+        handle.send(opened());
+        let mut alarms_sent = 0u64;
+        let mut i = 0u64;
+        // Until the sample queue has dropped 10 000 samples and 200 alarms went out among them.
+        while handle.stats().dropped_msgs < 10_000 || alarms_sent < 200 {
+            handle.send(sample(i));
+            i += 1;
+            if i.is_multiple_of(100) {
+                handle.send(alarm(alarms_sent));
+                alarms_sent += 1;
+            }
+        }
+        handle.shutdown();
+        let summary = thread.join().unwrap();
+        let st = summary.stats;
+        assert!(st.dropped_msgs >= 10_000, "{st:?}");
+        assert_eq!((st.control_overflow_msgs, st.control_lost_msgs), (0, 0));
+        assert_eq!(summary.files.len(), 1);
+        let (alarms, gaps, accel) = alarms_and_gaps(&summary.files[0]);
+        assert_eq!(alarms, (0..alarms_sent).collect::<Vec<_>>());
+        assert_eq!(gaps.iter().sum::<u64>(), st.dropped_msgs);
+        assert_eq!(accel as u64 + st.dropped_msgs, i);
+    }
+
+    /// If the control queue were ever full, a control record takes a place in the sample queue
+    /// (counted as an overflow) and still reaches the file in order; only with both queues full is
+    /// it lost, and that is counted too.
+    #[test]
+    fn control_overflow_takes_a_sample_place_and_a_loss_is_counted() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = settings(dir.path());
+        let (handle, rx, shared) = handle_with(&s, 4, 3);
+        handle.send(opened()); // control: 1 of 3
+        for a in 0..7 {
+            handle.send(alarm(a)); // 2 more fit in control, 4 go into the sample queue, 1 is lost
+        }
+        handle.send(sample(0)); // the sample queue is full: dropped
+        let st = handle.stats();
         assert_eq!(
-            ep.messages
-                .iter()
-                .filter(|m| &*m.topic == "/accel/1")
-                .count(),
-            7
+            (
+                st.control_overflow_msgs,
+                st.control_lost_msgs,
+                st.dropped_msgs
+            ),
+            (5, 1, 1)
         );
+        let t = std::thread::spawn(move || writer::run(s, rx, shared));
+        // Room again: the shutdown waits for it.
+        handle.shutdown();
+        let summary = t.join().unwrap();
+        let (alarms, gaps, accel) = alarms_and_gaps(&summary.files[0]);
+        assert_eq!(alarms, vec![0, 1, 2, 3, 4, 5]);
+        assert_eq!((gaps, accel), (vec![1], 0));
+    }
+
+    /// With the control queue half full, the recorder sheds queued samples older than its head
+    /// (counted as dropped, marked by `/gap`) instead of writing them first.
+    #[test]
+    fn samples_are_shed_when_the_control_queue_backs_up() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = settings(dir.path());
+        let (handle, rx, shared) = handle_with(&s, 64, 8);
+        handle.send(opened());
+        for i in 0..40 {
+            handle.send(sample(i));
+        }
+        for a in 0..6 {
+            handle.send(alarm(a));
+        }
+        assert_eq!(handle.stats().dropped_msgs, 0);
+        let t = std::thread::spawn(move || writer::run(s, rx, shared));
+        handle.shutdown();
+        let summary = t.join().unwrap();
+        assert_eq!(summary.stats.dropped_msgs, 40);
+        let (alarms, gaps, accel) = alarms_and_gaps(&summary.files[0]);
+        assert_eq!(alarms, (0..6).collect::<Vec<_>>());
+        assert_eq!((gaps.iter().sum::<u64>(), accel), (40, 0));
     }
 
     /// Retention runs after each closed episode and keeps the newest one even over the limit.

@@ -1,9 +1,14 @@
 //! The recorder thread: drains the queue, keeps the pre-trigger ring buffer, writes one MCAP file per
 //! episode, reports and retries write errors, and applies retention after each closed episode.
 //!
-//! **Invariant:** nothing here can block the sender: the thread only ever reads the queue. Every
-//! lost message is counted and logged at ERROR (queue drops as `/gap` records, write failures as
-//! unwritten messages).
+//! **Invariant:** nothing here can block the sender: the thread only ever reads the queues, and
+//! never parks in a blocking receive (so `send` never has to wake it: no system call, only a few
+//! atomic operations on the alarm path). It takes messages from the sample queue and the control
+//! queue in the order they were sent; when the control queue is more than half full it discards
+//! queued samples older than the control message at its head (counted as dropped, with a `/gap`
+//! record) so that alarm, state and episode records are never the ones lost. Every lost message is
+//! counted and logged at ERROR (sample drops as `/gap` records, control overflows and losses as
+//! their own counters, write failures as unwritten messages).
 
 use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::fs::File;
@@ -12,7 +17,7 @@ use std::os::unix::fs::OpenOptionsExt;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
-use std::sync::mpsc::{Receiver, TryRecvError};
+use std::sync::mpsc::TryRecvError;
 use std::time::{Duration, Instant, SystemTime};
 
 use mcap::records::{MessageHeader, Metadata};
@@ -22,7 +27,9 @@ use serde::Serialize;
 pub const EPISODE_FILE_MODE: u32 = 0o640;
 
 use super::schema::{self, ChannelKind};
-use super::{Compression, RecordMsg, RecorderSettings, RecorderStats, Shared, stats_of};
+use super::{
+    Compression, Queued, Queues, RecordMsg, RecorderSettings, RecorderStats, Shared, stats_of,
+};
 use crate::alarm::Action;
 use crate::types::{TimeNs, train_flags};
 
@@ -369,6 +376,42 @@ impl EpisodeFile {
     }
 }
 
+/// Resident set size of this process, KiB (`/proc/self/statm`), if readable.
+fn rss_kib() -> Option<u64> {
+    let statm = std::fs::read_to_string("/proc/self/statm").ok()?;
+    let pages: u64 = statm.split_whitespace().nth(1)?.parse().ok()?;
+    // SAFETY: sysconf has no preconditions.
+    let page = unsafe { libc::sysconf(libc::_SC_PAGESIZE) };
+    Some(pages * u64::try_from(page).ok()? / 1024)
+}
+
+/// Gives the memory an episode freed back to the OS, and logs how much. The MCAP writer keeps one
+/// chunk index per chunk (each with an offset per channel: a B-tree of 2000 entries at 1000
+/// sensors, about 5 chunks per second at 200 000 samples/s) and a message-index vector per channel
+/// per chunk; all of it is freed when the file is finished, in small pieces, into the recorder
+/// thread's malloc arena. glibc keeps such freed memory mapped (an arena only shrinks from its
+/// top), so without this the RSS rose by the largest episode's index memory and stayed there.
+/// `malloc_trim` returns every whole free page of every arena (`madvise(MADV_DONTNEED)`). Runs on
+/// the recorder thread after an episode is closed, never on the alarm path.
+fn release_memory(episode_id: u64) {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        let before = rss_kib();
+        // SAFETY: malloc_trim has no preconditions; it only releases free memory.
+        let released = unsafe { libc::malloc_trim(0) };
+        let after = rss_kib();
+        tracing::info!(
+            episode_id,
+            rss_before_kib = before,
+            rss_after_kib = after,
+            released = released != 0,
+            "memory freed by the closed episode returned to the OS (malloc_trim)"
+        );
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    let _ = episode_id;
+}
+
 /// An error with its sources (the mcap crate's I/O error hides the OS error in its source).
 fn chain(e: &dyn std::error::Error) -> String {
     super::error_chain(e)
@@ -400,18 +443,46 @@ struct Rec {
     /// Dropped messages not yet in an ERROR line, and when the last line was written.
     gap_unlogged: u64,
     gap_logged_at: Instant,
+    /// Control overflows and losses already logged.
+    control_overflow_logged: u64,
+    control_lost_logged: u64,
+}
+
+/// One of the two queues, with the message taken from it and not yet handled.
+struct Head<'a> {
+    rx: &'a std::sync::mpsc::Receiver<Queued>,
+    next: Option<Queued>,
+    closed: bool,
+}
+
+impl Head<'_> {
+    /// Takes the next message into `next` if it is empty; true if one was taken.
+    fn fill(&mut self) -> bool {
+        if self.next.is_some() || self.closed {
+            return false;
+        }
+        match self.rx.try_recv() {
+            Ok(q) => {
+                self.next = Some(q);
+                true
+            }
+            Err(TryRecvError::Empty) => false,
+            Err(TryRecvError::Disconnected) => {
+                self.closed = true;
+                false
+            }
+        }
+    }
 }
 
 /// The thread body.
-pub(super) fn run(
-    settings: RecorderSettings,
-    rx: Receiver<RecordMsg>,
-    shared: Arc<Shared>,
-) -> RecorderSummary {
+pub(super) fn run(settings: RecorderSettings, rx: Queues, shared: Arc<Shared>) -> RecorderSummary {
     let pre_ns = (settings.pre_s.max(0.0) * 1e9).round() as u64;
     let mut rec = Rec {
         pre_ns,
-        ring: VecDeque::with_capacity(settings.ring_max_msgs.min(1 << 16)),
+        // Allocated once at its bound (pages are touched as it fills) and never grown: the ring
+        // pops before it pushes when full.
+        ring: VecDeque::with_capacity(settings.ring_max_msgs.max(1)),
         newest_rx_ns: 0,
         snapshot: Snapshot::default(),
         episode: None,
@@ -424,6 +495,8 @@ pub(super) fn run(
         gap_logged_at: Instant::now()
             .checked_sub(Duration::from_secs(2))
             .unwrap_or_else(Instant::now),
+        control_overflow_logged: 0,
+        control_lost_logged: 0,
         shared,
         s: settings,
     };
@@ -437,26 +510,67 @@ pub(super) fn run(
     // parked receiver would make every `send` on the alarm path a futex wake-up (a syscall, about
     // 10 µs here); with a receiver that never parks, `try_send` is a few atomic operations.
     let poll = rec.s.poll_interval.max(Duration::from_micros(100));
+    // Above this many queued control messages, samples older than the control head are shed.
+    let shed_above = (rx.control_capacity / 2) as u64;
+    let mut samples = Head {
+        rx: &rx.samples,
+        next: None,
+        closed: false,
+    };
+    let mut control = Head {
+        rx: &rx.control,
+        next: None,
+        closed: false,
+    };
     let mut since_check = 0u32;
     loop {
-        match rx.try_recv() {
-            Ok(RecordMsg::Shutdown) => break,
-            Ok(msg) => {
-                rec.handle(msg);
+        // The sample queue first: a control message sent before the sample taken here is then
+        // visible in the control queue (one sending thread, in order).
+        samples.fill();
+        if control.fill() {
+            rec.shared.control_queued.fetch_sub(1, Ordering::Relaxed);
+        }
+        let next = match (samples.next, control.next) {
+            (Some(s), Some(c)) if s.order < c.order => {
+                let shed = matches!(s.msg, RecordMsg::Sample { .. })
+                    && rec.shared.control_queued.load(Ordering::Relaxed) >= shed_above;
+                if shed {
+                    // The samples give way: the control queue is backing up behind them.
+                    samples.next = None;
+                    rec.shared
+                        .samples_shed_total
+                        .fetch_add(1, Ordering::Relaxed);
+                    rec.shared.dropped_pending.fetch_add(1, Ordering::Relaxed);
+                    rec.shared.dropped_total.fetch_add(1, Ordering::Relaxed);
+                    continue;
+                }
+                samples.next.take()
+            }
+            (_, Some(_)) => control.next.take(),
+            (Some(_), None) => samples.next.take(),
+            (None, None) => None,
+        };
+        match next {
+            Some(Queued {
+                msg: RecordMsg::Shutdown,
+                ..
+            }) => break,
+            Some(q) => {
+                rec.handle(q.msg);
                 since_check += 1;
                 // Under load, look at the clock and the drop counter every 256 messages only.
                 if since_check < 256 {
                     continue;
                 }
             }
-            Err(TryRecvError::Empty) => {
+            None if samples.closed && control.closed => break,
+            None => {
                 rec.check_gap();
                 rec.periodic(Instant::now());
                 since_check = 0;
                 std::thread::sleep(poll);
                 continue;
             }
-            Err(TryRecvError::Disconnected) => break,
         }
         since_check = 0;
         rec.check_gap();
@@ -764,6 +878,31 @@ impl Rec {
         if self.gap_unlogged > 0 && self.gap_logged_at.elapsed() >= Duration::from_secs(1) {
             self.log_gaps();
         }
+        self.log_control_losses();
+    }
+
+    /// ERROR lines for control messages that found their queue full (should never happen: the
+    /// queue is sized for far more than the sample queue's backlog holds).
+    fn log_control_losses(&mut self) {
+        let overflow = self.shared.control_overflow_total.load(Ordering::Relaxed);
+        if overflow > self.control_overflow_logged {
+            tracing::error!(
+                new = overflow - self.control_overflow_logged,
+                total = overflow,
+                control_queue_capacity = self.s.control_queue_capacity,
+                "recorder control queue full: alarm/state records took places in the sample queue"
+            );
+            self.control_overflow_logged = overflow;
+        }
+        let lost = self.shared.control_lost_total.load(Ordering::Relaxed);
+        if lost > self.control_lost_logged {
+            tracing::error!(
+                new = lost - self.control_lost_logged,
+                total = lost,
+                "recorder control and sample queues both full: alarm/state records LOST from the recording (alarms themselves are not affected)"
+            );
+            self.control_lost_logged = lost;
+        }
     }
 
     fn log_gaps(&mut self) {
@@ -773,7 +912,8 @@ impl Rec {
         tracing::error!(
             dropped = self.gap_unlogged,
             dropped_total = self.shared.dropped_total.load(Ordering::Relaxed),
-            "recorder queue full: messages dropped; /gap records mark the holes (alarms are not affected)"
+            shed_total = self.shared.samples_shed_total.load(Ordering::Relaxed),
+            "recorder sample queue full: samples dropped; /gap records mark the holes (alarms and their records are not affected)"
         );
         self.gap_unlogged = 0;
         self.gap_logged_at = Instant::now();
@@ -812,6 +952,7 @@ impl Rec {
             }
         }
         self.retention();
+        release_memory(ep.id);
     }
 
     fn retention(&mut self) {
@@ -1014,5 +1155,21 @@ pub(crate) fn sync_dir(path: &Path) {
         && let Err(e) = File::open(dir).and_then(|d| d.sync_all())
     {
         tracing::warn!(dir = %dir.display(), error = %e, "directory fsync failed");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The ring's memory is `ring_max_msgs` entries of this size (RecorderSettings documents
+    /// about 110 B; 2^21 of them were the 213 MB step of the first soak's RSS).
+    #[test]
+    fn a_ring_entry_is_at_most_112_bytes() {
+        assert!(
+            std::mem::size_of::<Entry>() <= 112,
+            "{}",
+            std::mem::size_of::<Entry>()
+        );
     }
 }
