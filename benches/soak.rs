@@ -977,7 +977,7 @@ fn main() {
                 ok += 1;
             }
             rep.line(format!(
-                "  python mcap: {} ok {} messages {} (statistics {}) {:?}",
+                "  python mcap: {} ok {} messages {} (statistics {}) chunks {} decoded {} in {} s {:?}",
                 Path::new(v["file"].as_str().unwrap_or(""))
                     .file_name()
                     .unwrap_or_default()
@@ -985,6 +985,9 @@ fn main() {
                 v["ok"],
                 v["messages"],
                 v["stat_messages"],
+                v["chunks"],
+                v["decoded"],
+                v["read_s"],
                 v["errors"]
             ));
         }
@@ -1000,12 +1003,26 @@ fn main() {
         ));
     }
     let log = std::fs::read_to_string(o.out.join("daemon.log")).unwrap_or_default();
-    for l in log
-        .lines()
-        .filter(|l| l.contains("episode recorder stopped") || l.contains("ERROR"))
-        .take(20)
-    {
+    // The recorder's summary and its memory after each episode (RSS before and after returning
+    // the freed memory), then the ERROR lines: the first 10 and a count per message.
+    for l in log.lines().filter(|l| {
+        l.contains("episode recorder stopped") || l.contains("returned to the OS (malloc_trim)")
+    }) {
         rep.line(format!("  daemon log: {l}"));
+    }
+    let mut errors: BTreeMap<String, u64> = BTreeMap::new();
+    for (i, l) in log.lines().filter(|l| l.contains(" ERROR ")).enumerate() {
+        if i < 10 {
+            rep.line(format!("  daemon log: {l}"));
+        }
+        // The message is the text after the target, before the first `key=value`.
+        let msg = l.split(": ").nth(1).unwrap_or(l);
+        let msg = msg.split(" dropped=").next().unwrap_or(msg);
+        let msg = msg.split(" new=").next().unwrap_or(msg);
+        *errors.entry(msg.to_owned()).or_default() += 1;
+    }
+    for (msg, n) in &errors {
+        rep.line(format!("  daemon ERROR lines: {n} x {msg}"));
     }
     rep.line(format!("load average at the end: {}", loadavg()));
     std::fs::write(o.out.join("report.txt"), &rep.text).unwrap();
