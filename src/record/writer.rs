@@ -446,6 +446,22 @@ struct Rec {
     /// Control overflows and losses already logged.
     control_overflow_logged: u64,
     control_lost_logged: u64,
+    /// The ring still being written into a new file, if any.
+    dump: Option<Dump>,
+}
+
+/// Writing the ring into a new file, a batch at a time between taking messages from the queues:
+/// `pre_s` of input at 1000 sensors × 200 Hz is 4·10^6 MCAP messages, several seconds of work
+/// during which a queue of 0.3 s would overflow. Meanwhile new messages only go into the ring
+/// (cheap), and the dump writes them in their turn, so the file keeps the arrival order.
+#[derive(Debug, Clone, Copy)]
+struct Dump {
+    /// Index in the ring of the next entry to write.
+    next: usize,
+    /// Entries older than this are not written (they were folded into the snapshot).
+    pre_from_ns: TimeNs,
+    /// Entries that left the ring before the dump reached them (the recorder fell behind).
+    evicted: u64,
 }
 
 /// One of the two queues, with the message taken from it and not yet handled.
@@ -497,6 +513,7 @@ pub(super) fn run(settings: RecorderSettings, rx: Queues, shared: Arc<Shared>) -
             .unwrap_or_else(Instant::now),
         control_overflow_logged: 0,
         control_lost_logged: 0,
+        dump: None,
         shared,
         s: settings,
     };
@@ -562,8 +579,13 @@ pub(super) fn run(settings: RecorderSettings, rx: Queues, shared: Arc<Shared>) -
                 if since_check < 256 {
                     continue;
                 }
+                rec.advance_dump(256);
             }
             None if samples.closed && control.closed => break,
+            None if rec.dump.is_some() => {
+                // Nothing queued: write the next batch of the ring.
+                rec.advance_dump(1024);
+            }
             None => {
                 rec.check_gap();
                 rec.periodic(Instant::now());
@@ -627,12 +649,17 @@ impl Rec {
         self.newest_rx_ns = self.newest_rx_ns.max(rx);
         let oldest_kept = self.newest_rx_ns.saturating_sub(self.pre_ns);
         while let Some(front) = self.ring.front() {
-            let too_old = front.rx_ns() < oldest_kept;
             let too_many = self.ring.len() >= self.s.ring_max_msgs;
+            // An entry the dump has still to write stays until it is written (unless the ring is
+            // full: then it is lost and counted).
+            let pinned = self
+                .dump
+                .is_some_and(|d| d.next == 0 && front.rx_ns() >= d.pre_from_ns);
+            let too_old = front.rx_ns() < oldest_kept && !pinned;
             if !too_old && !too_many {
                 break;
             }
-            if too_many && !too_old && !self.ring_full_warned {
+            if too_many && !too_old && !pinned && !self.ring_full_warned {
                 self.ring_full_warned = true;
                 tracing::warn!(
                     ring_max_msgs = self.s.ring_max_msgs,
@@ -640,6 +667,13 @@ impl Rec {
                 );
             }
             if let Some(old) = self.ring.pop_front() {
+                if let Some(d) = self.dump.as_mut() {
+                    match d.next.checked_sub(1) {
+                        Some(n) => d.next = n,
+                        None if old.rx_ns() >= d.pre_from_ns => d.evicted += 1,
+                        None => {}
+                    }
+                }
                 self.snapshot.fold(&old);
             }
         }
@@ -650,6 +684,10 @@ impl Rec {
         let Some(ep) = self.episode.as_mut() else {
             return;
         };
+        if self.dump.is_some() && ep.file.is_some() {
+            // The entry is in the ring; the dump writes it in its turn.
+            return;
+        }
         let Some(file) = ep.file.as_mut() else {
             ep.unwritten_since_error += 1;
             self.shared.unwritten_msgs.fetch_add(1, Ordering::Relaxed);
@@ -673,6 +711,10 @@ impl Rec {
             return;
         };
         self.shared.write_errors.fetch_add(1, Ordering::Relaxed);
+        // A continuation file writes the ring again.
+        if let Some(d) = self.dump.take() {
+            Self::log_evicted(&self.shared, ep.id, &d);
+        }
         let shift = ep.failures_in_row.min(6);
         ep.failures_in_row = ep.failures_in_row.saturating_add(1);
         let retry = self.s.retry_interval * (1u32 << shift);
@@ -781,10 +823,8 @@ impl Rec {
         let entries = snap.messages();
         let mut written = 0u64;
         let mut result = Ok(());
-        for e in entries
-            .iter()
-            .chain(self.ring.iter().filter(|e| e.rx_ns() >= pre_from_ns))
-        {
+        // The state now; the ring from `pre_from_ns` on in batches (`advance_dump`).
+        for e in &entries {
             match file.write_entry(&mut self.buf, e) {
                 Ok(n) => written += n,
                 Err(err) => {
@@ -814,7 +854,73 @@ impl Rec {
             self.fail_file("write", &chain(&err));
             return;
         }
+        self.dump = Some(Dump {
+            next: 0,
+            pre_from_ns,
+            evicted: 0,
+        });
         self.flush(Instant::now());
+    }
+
+    /// Writes up to `max` entries of the ring into the open file; ends the dump when it has
+    /// caught up with the ring's newest entry.
+    fn advance_dump(&mut self, max: usize) {
+        let Some(d) = self.dump.as_mut() else {
+            return;
+        };
+        let Some(ep) = self.episode.as_mut() else {
+            self.dump = None;
+            return;
+        };
+        let Some(file) = ep.file.as_mut() else {
+            self.dump = None;
+            return;
+        };
+        let (mut written, mut n, mut failed) = (0u64, 0usize, None);
+        while n < max {
+            let Some(e) = self.ring.get(d.next) else {
+                break;
+            };
+            d.next += 1;
+            if e.rx_ns() < d.pre_from_ns {
+                continue;
+            }
+            n += 1;
+            match file.write_entry(&mut self.buf, e) {
+                Ok(k) => written += k,
+                Err(err) => {
+                    failed = Some(err);
+                    break;
+                }
+            }
+        }
+        self.shared
+            .written_msgs
+            .fetch_add(written, Ordering::Relaxed);
+        if let Some(err) = failed {
+            self.fail_file("write", &chain(&err));
+            return;
+        }
+        if d.next >= self.ring.len() {
+            let id = ep.id;
+            if let Some(d) = self.dump.take() {
+                Self::log_evicted(&self.shared, id, &d);
+            }
+        }
+    }
+
+    /// An ERROR line if entries left the ring before the dump wrote them; counts them unwritten.
+    fn log_evicted(shared: &Shared, episode_id: u64, d: &Dump) {
+        if d.evicted > 0 {
+            shared
+                .unwritten_msgs
+                .fetch_add(d.evicted, Ordering::Relaxed);
+            tracing::error!(
+                episode_id,
+                lost = d.evicted,
+                "the recorder fell behind writing the pre-trigger ring: messages left the ring before they were written"
+            );
+        }
     }
 
     fn flush(&mut self, now: Instant) {
@@ -920,6 +1026,16 @@ impl Rec {
     }
 
     fn close_episode(&mut self, mut ep: Episode) {
+        // The rest of the ring first (the episode was taken out: put it back while writing).
+        if self.dump.is_some() {
+            self.episode = Some(ep);
+            self.advance_dump(usize::MAX);
+            let Some(back) = self.episode.take() else {
+                return;
+            };
+            ep = back;
+        }
+        self.dump = None;
         self.shared.open_episode.store(0, Ordering::Relaxed);
         if ep.unwritten_since_error > 0 {
             tracing::error!(
