@@ -426,6 +426,51 @@ fn package_installs_the_user_the_directories_the_conffile_and_the_cache_entry() 
     ok("/usr/bin/railquake", &["check-config", "--config", CONFIG]);
 }
 
+/// `dpkg --purge` takes away what the package made (the user and group, the state, the config,
+/// the unit), and installing again gives a working site back, as the other tests need.
+#[test]
+#[ignore = "needs the systemd VM: run by tests/vm/run-systemd-tests"]
+fn purge_removes_the_user_and_the_state_and_a_reinstall_restores_them() {
+    setup();
+    // A running daemon with an episode directory in use: purge must stop it first.
+    start();
+    ok("dpkg", &["--purge", "railquake"]);
+    assert_eq!(active_state(), "inactive", "{}", journal_text());
+    for p in [
+        "/var/lib/railquake",
+        "/etc/railquake",
+        "/usr/bin/railquake",
+        "/usr/lib/systemd/system/railquake.service",
+        "/usr/share/railquake",
+    ] {
+        assert!(!Path::new(p).exists(), "{p} is left after the purge");
+    }
+    for db in ["passwd", "group"] {
+        let o = run("getent", &[db, "railquake"]);
+        assert!(
+            !o.status.success(),
+            "{db} still has railquake: {}",
+            text(&o)
+        );
+    }
+    let deb = std::env::var("RAILQUAKE_DEB").unwrap();
+    ok("dpkg", &["-i", &deb]);
+    ok("getent", &["passwd", "railquake"]);
+    assert_eq!(
+        std::fs::read(CONFIG).unwrap(),
+        std::fs::read(PRISTINE).unwrap(),
+        "the reinstalled conffile is the shipped one"
+    );
+    for dir in [
+        "/var/lib/railquake/episodes",
+        "/var/lib/railquake/sim-cache",
+    ] {
+        assert!(Path::new(dir).is_dir(), "{dir} after the reinstall");
+    }
+    start();
+    ok("systemctl", &["stop", UNIT]);
+}
+
 /// The start timeout of [`ready_only_after_the_eat_table_is_loaded`]'s computing start, s: longer
 /// than ExecStartPre plus the daemon's way to its first sweep message under TCG (42 s in a run at
 /// load 3, before that message was moved ahead of the time-step check), far shorter than the
