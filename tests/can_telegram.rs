@@ -228,11 +228,23 @@ proptest! {
                     prop_assert_eq!(rx.state(train, 0), Some(raised), "train {} at step {}", train, step);
                 }
             }
-            if step == blackout.start {
+            // The receiver's picture once the last frame sent before the cut has arrived: frames
+            // emitted before it still arrive up to MAX_DELAY_STEPS into it, and one of them may
+            // rightly clear an alarm (found by this test: a clear sent at step 78, delayed 3 steps,
+            // arriving in a cut from step 79; the property was then wrongly taken at the cut's
+            // start). From here on nothing arrives until the cut ends.
+            if step == blackout.start + MAX_DELAY_STEPS {
                 knew_raised_at_blackout = (0..4).any(|t| rx.state(t, 0) == Some(true));
             }
-            if step == blackout.end - 1 && knew_raised_at_blackout {
-                prop_assert!(rx.brake(99, now), "channel cut for 590 ms with an alarm known raised, no brake");
+            if step == blackout.end - 1 {
+                prop_assert_eq!(
+                    (0..4).any(|t| rx.state(t, 0) == Some(true)),
+                    knew_raised_at_blackout,
+                    "the receiver's picture changed during the cut"
+                );
+                if knew_raised_at_blackout {
+                    prop_assert!(rx.brake(99, now), "channel cut for 560 ms with an alarm known raised, no brake");
+                }
             }
         }
         // After 1 s of a perfect channel: every raised alarm is known, and a cleared one is known
