@@ -291,10 +291,10 @@ fn golden_digest_is_bit_identical() {
         "digest {d:#018x}; indices {:?}",
         a.digest_words()
     );
-    assert_eq!(railquake::sim::SIM_MODEL_VERSION, 2);
+    assert_eq!(railquake::sim::SIM_MODEL_VERSION, 3);
 }
 
-const GOLDEN: u64 = 0x5fd9_ef7f_832f_9af4;
+const GOLDEN: u64 = 0x4db3_315c_2526_662c;
 
 fn with_vehicle_value(key: &str, value: &str) -> Result<Model, SimError> {
     let dir = Path::new("config/model");

@@ -59,11 +59,19 @@ impl ContactParams {
 /// Hertz normal force for compression `delta_m`: (δ/G)^{3/2}, zero in separation.
 #[inline]
 pub fn hertz_force(delta_m: f64, g: f64) -> f64 {
+    hertz_force_and_cbrt(delta_m, g).0
+}
+
+/// [`hertz_force`] and its cube root N^{1/3} = (δ/G)^{1/2}, the square root the force is made of
+/// (the creep coefficients scale with N^{2/3}).
+#[inline]
+pub fn hertz_force_and_cbrt(delta_m: f64, g: f64) -> (f64, f64) {
     if delta_m > 0.0 {
         let r = delta_m / g;
-        r * r.sqrt()
+        let root = r.sqrt();
+        (r * root, root)
     } else {
-        0.0
+        (0.0, 0.0)
     }
 }
 

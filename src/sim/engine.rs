@@ -16,7 +16,9 @@ use serde::Serialize;
 
 use super::bridge::BridgeModel;
 use super::config::{Model, SIMULATION_FILE};
-use super::contact::{CreepUpdate, flange_force, hertz_compression, hertz_force, hertz_stiffness};
+use super::contact::{
+    CreepUpdate, flange_force, hertz_compression, hertz_force_and_cbrt, hertz_stiffness,
+};
 use super::ground::GroundMotion;
 pub use super::indices::{BodyEvent, WheelEvent};
 use super::indices::{Butterworth4, MovingMean, Peak, sperling_lateral};
@@ -800,8 +802,7 @@ impl Simulator {
                         // Normal force along the contact normal: the normal approach is the vertical
                         // approach × cos γ; its lateral component −side·N·sin γ is the gravitational
                         // stiffness on the tread and the flange force at the flange.
-                        let n = hertz_force(delta * cg.cos_g, cg.hertz_g);
-                        let n13 = n.cbrt();
+                        let (n, n13) = hertz_force_and_cbrt(delta * cg.cos_g, cg.hertz_g);
                         let n23 = n13 * n13;
                         let dy = x[s + Y] - (y_track + side * 0.5 * irr[3]);
                         let f_fl = flange_force(

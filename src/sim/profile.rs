@@ -638,16 +638,17 @@ impl ContactTable {
         );
         let c = |k: usize| lerp(p.kalker[k], q.kalker[k]);
         let gm = self.shear_modulus_pa;
+        let (sin_g, cos_g) = g.sin_cos();
         Contact {
             r_m: lerp(p.rolling_radius_m, q.rolling_radius_m),
-            sin_g: g.sin(),
-            cos_g: g.cos(),
+            sin_g,
+            cos_g,
             lift_m: lerp(p.wheel_lift_m, q.wheel_lift_m),
             hertz_g: lerp(p.hertz_g, q.hertz_g),
             f_unit: [
                 gm * ab * c(0),
                 gm * ab * c(1),
-                gm * ab.powf(1.5) * c(2),
+                gm * (ab * ab.sqrt()) * c(2),
                 gm * ab * ab * c(3),
             ],
         }
