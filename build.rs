@@ -1,10 +1,14 @@
-//! Build script: a hash of the code that turns simulations into an EAT(V) table (the sweep and the
-//! derivation, without their tests), so that the sim-cache key changes when that code does
+//! Build script: a hash of the code that turns simulations into an EAT(V) table (the sweep, the
+//! evaluator's record windows and the derivation, without their tests), so that the sim-cache key changes when that code does
 //! (`RAILQUAKE_EAT_CODE_HASH`, read by `src/eat/simulate.rs`).
 
 /// Files whose non-test code decides the cached result besides the simulator (which
 /// `SIM_MODEL_VERSION` covers).
-const SOURCES: [&str; 2] = ["src/sim/sweep.rs", "src/eat/derive.rs"];
+const SOURCES: [&str; 3] = [
+    "src/sim/sweep.rs",
+    "src/eat/evaluate.rs",
+    "src/eat/derive.rs",
+];
 
 fn main() {
     // FNV-1a, 64 bit: stable across Rust versions and platforms (std's hasher is not).

@@ -24,6 +24,7 @@ fn one_run(c: &mut Criterion) {
         entry_time_s: Some(0.0),
         irregularity_seed: 1,
         duration_s: Some(20.0),
+        record_window_s: None,
         record_history: false,
     };
     let steps = sim.run(&sc).unwrap().steps;

@@ -1,12 +1,15 @@
 //! The fast sweep against the brute force, on the real simulator with a small model (2 spans, 1
 //! vehicle; the site class "hard" with its full 25 s record, so that the strong-motion window cuts
-//! runs short): bracketing, bisection, the shared PGA-0 run and the window give every limit PGA of
+//! runs short at their end, and a real record whose strong motion starts 13 s in, so that it cuts
+//! them at their start): bracketing, bisection, the shared PGA-0 run and the window give every limit PGA of
 //! the full scan of whole records within the bisection tolerance (1.2 Gal on the paper's grid; here
 //! the grid step / 2^bisection_steps). Also: the result does not depend on the thread count.
 
 #![allow(clippy::unwrap_used)]
 
 mod eat_support;
+
+use std::path::Path;
 
 use eat_support::{edit, setup};
 use railquake::config::{EatSpec, ParsedConfig};
@@ -27,7 +30,34 @@ fn spec() -> (tempfile::TempDir, SimulateSpec) {
         ),
     )
     .unwrap();
+    // A real record whose strong motion starts late: Chi-Chi TCU045-E (data/records/, see its README)
+    // from 25 to 60 s, so that its 5 % Arias time is about 13 s in and the window's start cuts the
+    // fast sweep's runs too.
+    let src = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join(
+        "data/records/chichi_1999_substitutes/FEMAP695_farfield_RSN1485_CHICHI_TCU045-E.csv",
+    ))
+    .unwrap();
+    let mut cut = String::new();
+    for line in src.lines() {
+        match line.split_once(',').map(|(t, a)| (t.parse::<f64>(), a)) {
+            Some((Ok(t), a)) => {
+                if (25.0..60.0).contains(&t) {
+                    cut.push_str(&format!("{:.3},{a}\n", t - 25.0));
+                }
+            }
+            _ => {
+                cut.push_str(line);
+                cut.push('\n');
+            }
+        }
+    }
+    std::fs::write(dir.path().join("tcu045_cut.csv"), cut).unwrap();
     let text = std::fs::read_to_string(&config).unwrap();
+    let text = edit(
+        &text,
+        "motions = [\"synthetic:hard\"]",
+        "motions = [\"synthetic:hard\", \"tcu045_cut.csv\"]",
+    );
     let text = edit(
         &edit(
             &text,
@@ -46,8 +76,18 @@ fn spec() -> (tempfile::TempDir, SimulateSpec) {
 
 #[test]
 fn fast_sweep_matches_the_full_scan_of_whole_records() {
-    let (_dir, spec) = spec();
+    let (dir, spec) = spec();
     let model = simulate::load_model(&spec).unwrap();
+    // The cut record's window starts well into it (and the synthetic one's at its start).
+    let cut = railquake::sim::cli::resolve_ground(
+        &model,
+        &dir.path().join("tcu045_cut.csv").display().to_string(),
+        None,
+    )
+    .unwrap()
+    .unwrap();
+    let (from, to) = railquake::eat::evaluate::record_window_s(&cut).unwrap();
+    assert!(from > 5.0 && to < cut.duration_s(), "{from}..{to}");
     let fast_eval = simulate::evaluator(&spec, &model).unwrap();
     let full_eval = simulate::evaluator_windowed(&spec, &model, false).unwrap();
     let fast = sweep::run(&fast_eval, &spec.sweep, &|_, _| {}).unwrap();

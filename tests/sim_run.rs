@@ -279,6 +279,7 @@ fn golden_digest_is_bit_identical() {
         entry_time_s: Some(4.0),
         irregularity_seed: 7,
         duration_s: Some(1.0),
+        record_window_s: None,
         record_history: false,
     };
     let a = sim.run(&sc).unwrap();
@@ -435,6 +436,7 @@ fn default_time_step_is_converged() {
         entry_time_s: Some(1.0),
         irregularity_seed: 1,
         duration_s: Some(2.0),
+        record_window_s: None,
         record_history: false,
     };
     let coarse = run(&m, &sc).unwrap();
@@ -457,4 +459,46 @@ fn default_time_step_is_converged() {
     assert!(rel(coarse.max_lateral_force_kn, fine.max_lateral_force_kn) < 0.01);
     assert!(rel(coarse.max_body_lat_acc_g, fine.max_body_lat_acc_g) < 0.01);
     assert!(rel(coarse.max_deck_vert_acc_m_s2, fine.max_deck_vert_acc_m_s2) < 0.03);
+}
+
+/// A record window bounds the run: it starts `SETTLE_S` (a standing train: `indices.settle_s`)
+/// before the window and ends at its end, for a standing and a slow moving train; counting starts
+/// after the settle, so the indices are those of the window. A bad window is a scenario error.
+#[test]
+fn record_window_bounds_the_run() {
+    use railquake::sim::engine::SETTLE_S;
+    let m = model();
+    let sim = Simulator::new(&m).unwrap();
+    let settle = m.solver.indices.settle_s;
+    for (speed_kmh, lead_s) in [(0.0, settle), (20.0, SETTLE_S)] {
+        let sc = Scenario {
+            pga_gal: 50.0,
+            ground: Some(sine_motion(50.0, 20.0, 1.0, 12.0)),
+            record_window_s: Some((6.0, 8.5)),
+            ..Scenario::quiet(speed_kmh)
+        };
+        let r = sim.run(&sc).unwrap();
+        assert!(
+            (r.t_start_s - (6.0 - lead_s)).abs() < 1e-9,
+            "{speed_kmh} km/h: starts at {}",
+            r.t_start_s
+        );
+        // The end is rounded up to a whole step.
+        assert!(
+            r.t_end_s >= 8.5 && r.t_end_s < 8.5 + 2.0 * r.dt_s,
+            "{speed_kmh} km/h: ends at {}",
+            r.t_end_s
+        );
+        assert!(r.max_body_lat_acc_g > 0.0);
+    }
+    let bad = Scenario {
+        pga_gal: 50.0,
+        ground: Some(sine_motion(50.0, 20.0, 1.0, 12.0)),
+        record_window_s: Some((5.0, 5.0)),
+        ..Scenario::quiet(0.0)
+    };
+    match sim.run(&bad) {
+        Err(SimError::Config { key, .. }) => assert_eq!(key, "record_window_s"),
+        other => panic!("expected a scenario error, got {other:?}"),
+    }
 }

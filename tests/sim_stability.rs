@@ -201,6 +201,7 @@ fn stepped_sine(model: &Model, freq_hz: f64) -> (f64, f64) {
         entry_time_s: None,
         irregularity_seed: 1,
         duration_s: None,
+        record_window_s: None,
         record_history: false,
     };
     let r = run(model, &sc).unwrap();

@@ -7,6 +7,7 @@
 
 pub mod cache;
 pub mod derive;
+pub mod evaluate;
 pub mod report;
 pub mod simulate;
 

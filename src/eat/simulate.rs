@@ -11,35 +11,23 @@ use serde::Serialize;
 use super::cache::{self, EatResult, KeyBuilder, Lookup};
 use super::derive::{self, DeriveError, Simplify};
 use super::{EatSource, EatTable, Provenance};
-use crate::sim::sweep::{self, Evaluator, Indices, SweepError, SweepSettings};
-use crate::sim::{GroundMotion, Model, SIM_MODEL_VERSION, Scenario, SimError};
+use crate::sim::sweep::{self, Evaluator, SweepError, SweepSettings};
+use crate::sim::{Model, SIM_MODEL_VERSION, SimError};
 
+pub use super::evaluate::{
+    DIVERGED_BODY_ACC_G, DIVERGED_LATERAL_FORCE_KN, LIFT_QP, WINDOW_AFTER_S, WINDOW_BEFORE_S,
+    evaluator, evaluator_windowed,
+};
 pub use crate::sim::embedded_model;
 
 /// The committed sim-cache entry of the embedded default config, built into the binary. When the
 /// model or the default sweep changes, `committed_sim_cache_matches_the_default_config` fails and
 /// says how to regenerate it (then update this path).
-const EMBEDDED_DEFAULT_ENTRY: &str = include_str!("../../sim-cache/eat-3c65264571f1dc86.json");
+const EMBEDDED_DEFAULT_ENTRY: &str = include_str!("../../sim-cache/eat-3c5746375b87f889.json");
 
-/// Hash of the non-test code of src/sim/sweep.rs and src/eat/derive.rs, computed by build.rs: part of
-/// the cache key, so that a changed sweep or derivation never serves an old table.
+/// Hash of the non-test code of src/sim/sweep.rs, src/eat/evaluate.rs and src/eat/derive.rs, computed
+/// by build.rs: part of the cache key, so that a changed sweep or derivation never serves an old table.
 pub const EAT_CODE_HASH: &str = env!("RAILQUAKE_EAT_CODE_HASH");
-
-/// Record time a run goes on after the 95 % Arias time, s: several periods of the car body's lateral
-/// modes (≈ 1 Hz), so that the response to the last strong cycles is seen.
-pub const WINDOW_AFTER_S: f64 = 5.0;
-
-/// The Q/P value a run with wheel lift reports to the sweep (P = 0: Q/P unbounded; a finite value
-/// keeps the cache JSON valid and the interpolated critical PGA at the last grid point without lift).
-pub const LIFT_QP: f64 = 10.0;
-
-/// The lateral force recorded for a diverged quake run, kN: beyond any `eat.limit_lateral_force_kn`
-/// (at most 500).
-pub const DIVERGED_LATERAL_FORCE_KN: f64 = 1.0e4;
-
-/// The car-body acceleration recorded for a diverged quake run, g: beyond any
-/// `eat.limit_body_lat_acc_g` (at most 1).
-pub const DIVERGED_BODY_ACC_G: f64 = 10.0;
 
 /// One ground motion of the set.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -148,84 +136,6 @@ pub enum SimulateError {
     /// A value could not be serialized for the key.
     #[error("cache key: {0}")]
     Key(String),
-}
-
-/// Runs the simulator for the sweep: one [`crate::sim::engine::Simulator`] (bridge modes computed
-/// once) shared by all runs. A run under a quake stops [`WINDOW_AFTER_S`] after the record's 95 %
-/// Arias time (at the latest; a fast train may leave the bridge earlier): what follows cannot raise
-/// the indices any more.
-struct SimEvaluator {
-    sim: crate::sim::engine::Simulator,
-    motions: Vec<GroundMotion>,
-    /// Per motion: the simulated-duration cap, s.
-    duration_cap_s: Vec<Option<f64>>,
-}
-
-impl Evaluator for SimEvaluator {
-    fn evaluate(&self, speed_kmh: f64, record: usize, pga_gal: f64) -> Result<Indices, String> {
-        let (ground, duration_s) = if pga_gal > 0.0 {
-            (
-                self.motions.get(record).cloned(),
-                self.duration_cap_s.get(record).copied().flatten(),
-            )
-        } else {
-            (None, None)
-        };
-        let sc = Scenario {
-            speed_kmh,
-            pga_gal,
-            ground,
-            duration_s,
-            ..Scenario::quiet(speed_kmh)
-        };
-        let r = match self.sim.run(&sc) {
-            Ok(r) => r,
-            // A quake run that leaves the contact model (a wheel driven far into or off its rail
-            // after lifting: the run's end as a derailment) fails every criterion. Only under a
-            // quake: a quiet run that diverges is a model error and stops the sweep.
-            Err(e @ SimError::Diverged { .. }) if pga_gal > 0.0 => {
-                tracing::warn!(speed_kmh, record, pga_gal, "{e}; counted as a failed run");
-                return Ok(Indices {
-                    qp: LIFT_QP,
-                    lateral_force_kn: DIVERGED_LATERAL_FORCE_KN,
-                    body_lat_acc_g: DIVERGED_BODY_ACC_G,
-                    unloading_ratio: 1.0,
-                });
-            }
-            Err(e) => return Err(e.to_string()),
-        };
-        Ok(Indices {
-            // A lifted wheel (normal force zero for `indices.wheel_lift_min_s`) fails the run: it
-            // counts as Q/P = LIFT_QP, beyond any Q/P limit.
-            qp: if r.wheel_lift { LIFT_QP } else { r.max_qp },
-            lateral_force_kn: r.max_lateral_force_kn,
-            body_lat_acc_g: r.max_body_lat_acc_g,
-            unloading_ratio: r.max_unloading_ratio,
-        })
-    }
-
-    fn records(&self) -> usize {
-        self.motions.len()
-    }
-
-    fn record_name(&self, record: usize) -> String {
-        self.motions
-            .get(record)
-            .map_or_else(String::new, |m| m.label.clone())
-    }
-}
-
-/// The simulated-duration cap of a motion: a run starts at most `SETTLE_S` before the record (the
-/// engine's rule), so a cap of `SETTLE_S + t95 + WINDOW_AFTER_S` ends it no earlier than
-/// `WINDOW_AFTER_S` after the 95 % Arias time of either component.
-fn duration_cap_s(g: &GroundMotion) -> Option<f64> {
-    let g = g.baseline_corrected();
-    let t95 = std::iter::once(&g.horizontal)
-        .chain(g.vertical.as_ref())
-        .filter_map(|r| sweep::strong_motion_window(&r.accel_gal, r.dt_s))
-        .map(|(_, t95)| t95)
-        .reduce(f64::max)?;
-    Some(crate::sim::engine::SETTLE_S + t95 + WINDOW_AFTER_S)
 }
 
 /// The cache key of a spec (reads the model and every ground-motion file).
@@ -397,49 +307,6 @@ pub fn compute_and_store(
         key,
         cache,
         path,
-    })
-}
-
-/// The simulator as the sweep's [`Evaluator`], with the spec's ground motions loaded; runs stop
-/// [`WINDOW_AFTER_S`] after the strong motion.
-pub fn evaluator(spec: &SimulateSpec, model: &Model) -> Result<impl Evaluator, SimulateError> {
-    evaluator_windowed(spec, model, true)
-}
-
-/// Like [`evaluator`]; with `window = false` every run simulates the whole record (the brute-force
-/// reference of the equivalence test).
-pub fn evaluator_windowed(
-    spec: &SimulateSpec,
-    model: &Model,
-    window: bool,
-) -> Result<impl Evaluator, SimulateError> {
-    let motions = spec
-        .motions
-        .iter()
-        .map(|m| {
-            let g = match m {
-                MotionSpec::Synthetic(site) => {
-                    crate::sim::cli::resolve_ground(model, &format!("synthetic:{site}"), None)?
-                }
-                MotionSpec::File {
-                    horizontal,
-                    vertical,
-                } => crate::sim::cli::resolve_ground(
-                    model,
-                    &horizontal.display().to_string(),
-                    vertical.as_deref(),
-                )?,
-            };
-            g.ok_or_else(|| SimError::Usage("a ground motion resolved to none".into()))
-        })
-        .collect::<Result<Vec<_>, SimError>>()?;
-    Ok(SimEvaluator {
-        sim: crate::sim::engine::Simulator::new(model)?,
-        duration_cap_s: motions
-            .iter()
-            .map(|m| if window { duration_cap_s(m) } else { None })
-            .collect(),
-        motions,
     })
 }
 

@@ -267,6 +267,7 @@ pub fn run(args: &SimulateArgs, out: &mut dyn Write) -> Result<(), SimError> {
                 entry_time_s: r.entry_time_s,
                 irregularity_seed: r.seed,
                 duration_s: r.duration_s,
+                record_window_s: None,
                 record_history: r.out.is_some(),
             };
             if r.seeds > 1 {

@@ -55,6 +55,10 @@ pub struct Scenario {
     pub irregularity_seed: u64,
     /// Optional cap on the simulated duration, s.
     pub duration_s: Option<f64>,
+    /// The record times that can act on the train, s, `(from, to)`: under a quake a run starts at
+    /// most [`SETTLE_S`] (a standing train: `indices.settle_s`) before `from`, settling into static
+    /// equilibrium there, and ends at `to` at the latest. `None`: the whole record.
+    pub record_window_s: Option<(f64, f64)>,
     /// Keep time histories.
     pub record_history: bool,
 }
@@ -69,6 +73,7 @@ impl Scenario {
             entry_time_s: None,
             irregularity_seed: 1,
             duration_s: None,
+            record_window_s: None,
             record_history: false,
         }
     }
@@ -392,6 +397,16 @@ impl Simulator {
                 "must be greater than 0",
             ));
         }
+        if let Some((from, to)) = sc.record_window_s
+            && !(from.is_finite() && from >= 0.0 && to > from)
+        {
+            return Err(SimError::config(
+                scen,
+                "record_window_s",
+                format!("({from}, {to})"),
+                "must be (from, to) with 0 <= from < to",
+            ));
+        }
         let gm = match (&sc.ground, sc.pga_gal > 0.0) {
             (Some(g), true) => {
                 if g.horizontal.pga_gal() <= 0.0 {
@@ -423,6 +438,10 @@ impl Simulator {
         let run_in = m.solver.train.run_in_m;
         let run_out = m.solver.train.run_out_m;
         let gm_len = gm.as_ref().map_or(0.0, GroundMotion::duration_s);
+        let (window_from, window_to) = match (&gm, sc.record_window_s) {
+            (Some(_), Some(w)) => w,
+            _ => (0.0, f64::INFINITY),
+        };
         // Timing: front axle at the bridge start at t_entry.
         let (t_entry, t_start, mut t_end, x_front0, lead_s) = if speed > 0.0 {
             let t_entry = match (sc.entry_time_s, &gm) {
@@ -430,21 +449,22 @@ impl Simulator {
                 (None, Some(g)) => g.horizontal.peak_time_s() - 0.5 * (lb + ltr) / speed,
                 (None, None) => run_in / speed,
             };
-            // Under a quake the run starts at most SETTLE_S before the record: a slow train is then
-            // placed where it is at that time (possibly on the bridge) instead of running the whole
-            // quiet approach.
+            // Under a quake the run starts at most SETTLE_S before the record (or its window): a
+            // slow train is then placed where it is at that time (possibly on the bridge) instead of
+            // running the whole quiet approach.
             let mut t_start = t_entry - run_in / speed;
             let mut lead_s = run_in / speed;
             let mut x_front0 = -run_in;
-            if gm.is_some() && t_start < -SETTLE_S {
-                t_start = -SETTLE_S;
+            if gm.is_some() && t_start < window_from - SETTLE_S {
+                t_start = window_from - SETTLE_S;
                 lead_s = SETTLE_S;
                 x_front0 = speed * (t_start - t_entry);
             }
+            let t_end = (t_entry + (lb + ltr + run_out) / speed).min(window_to);
             (
                 t_entry,
                 t_start,
-                t_entry + (lb + ltr + run_out) / speed,
+                t_end.max(t_start + lead_s),
                 x_front0,
                 lead_s,
             )
@@ -455,8 +475,12 @@ impl Simulator {
             let settle = m.solver.indices.settle_s;
             (
                 f64::NAN,
-                -settle,
-                if gm.is_some() { gm_len } else { 2.0 },
+                window_from - settle,
+                if gm.is_some() {
+                    gm_len.min(window_to).max(window_from)
+                } else {
+                    2.0
+                },
                 xf,
                 settle,
             )

@@ -8,7 +8,7 @@
 //! with PGA both give the same bits.
 //!
 //! [`strong_motion_window`] gives the part of a record that can act on the train (Arias 5–95 %),
-//! which the simulator's evaluator uses to stop runs early.
+//! which the simulator's evaluator (src/eat/evaluate.rs) uses to bound its runs.
 //!
 //! The coupled simulation itself is behind [`Evaluator`], so that the sweep logic is tested against
 //! closed-form indices and runs the real simulator unchanged. Jobs run in parallel with rayon; each job
