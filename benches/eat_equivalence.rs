@@ -18,20 +18,15 @@ use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use railquake::config::{Config, EatSpec};
 use railquake::eat::simulate;
 use railquake::sim::sweep::{self, CRITERIA, JobResult, Strategy};
 
+#[path = "support/paper_spec.rs"]
+mod paper_spec;
+
 fn main() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let EatSpec::Simulate(spec) = Config::eat_spec(Some(&root.join("config/paper.toml"))).unwrap()
-    else {
-        panic!("config/paper.toml does not simulate");
-    };
-    let mut spec = *spec;
-    if let Ok(list) = std::env::var("EAT_BENCH_SPEEDS") {
-        spec.sweep.speeds_kmh = list.split(',').map(|v| v.trim().parse().unwrap()).collect();
-    }
+    let spec = paper_spec::paper_spec();
     let args: Vec<String> = std::env::args().collect();
     let full_file = args
         .iter()

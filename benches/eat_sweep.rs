@@ -13,11 +13,9 @@
 #![allow(clippy::unwrap_used)]
 
 use std::collections::BTreeMap;
-use std::path::Path;
 use std::sync::Mutex;
 use std::time::Instant;
 
-use railquake::config::{Config, EatSpec};
 use railquake::eat::{cache, report, simulate};
 use railquake::sim::sweep::{Evaluator, Indices};
 
@@ -47,16 +45,11 @@ impl Evaluator for Timed<'_> {
     }
 }
 
+#[path = "support/paper_spec.rs"]
+mod paper_spec;
+
 fn main() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let EatSpec::Simulate(spec) = Config::eat_spec(Some(&root.join("config/paper.toml"))).unwrap()
-    else {
-        panic!("config/paper.toml does not simulate");
-    };
-    let mut spec = *spec;
-    if let Ok(list) = std::env::var("EAT_BENCH_SPEEDS") {
-        spec.sweep.speeds_kmh = list.split(',').map(|v| v.trim().parse().unwrap()).collect();
-    }
+    let spec = paper_spec::paper_spec();
     let threads = rayon::current_num_threads();
     println!(
         "eat_sweep: {} speeds x {} PGAs x {} ground motions, {} bisection steps, {threads} threads",
