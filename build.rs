@@ -1,6 +1,6 @@
 //! Build script: a hash of the code that turns simulations into an EAT(V) table (the sweep, the
-//! evaluator's record windows and the derivation, without their tests), so that the sim-cache key changes when that code does
-//! (`RAILQUAKE_EAT_CODE_HASH`, read by `src/eat/simulate.rs`).
+//! evaluator's record windows and the derivation, without their tests), so that the sim-cache key
+//! changes when that code does (`RAILQUAKE_EAT_CODE_HASH`, read by `src/eat/simulate.rs`).
 
 /// Files whose non-test code decides the cached result besides the simulator (which
 /// `SIM_MODEL_VERSION` covers).
