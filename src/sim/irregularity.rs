@@ -232,7 +232,8 @@ impl Profile {
         } else if u >= (hi + 1) as f64 {
             (hi, 1.0)
         } else {
-            let i = (u.floor() as usize).clamp(1, hi);
+            // u > 1 here, so the truncating cast is the floor (without a libm call).
+            let i = (u as usize).clamp(1, hi);
             (i, u - i as f64)
         };
         let (p0, p1, p2, p3) = (
