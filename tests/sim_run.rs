@@ -297,6 +297,49 @@ fn golden_digest_is_bit_identical() {
 
 const GOLDEN: u64 = 0x4db3_315c_2526_662c;
 
+/// A simulator reused for many runs (as the EAT sweep does, sharing the irregularity sample between
+/// runs that differ only in the PGA) gives every run the bits a fresh simulator gives it: a shared
+/// sample, a different seed, and a return to the first scenario after others.
+#[test]
+fn a_reused_simulator_gives_every_run_the_bits_of_a_fresh_one() {
+    let mut m = model();
+    m.solver.train.vehicles = 1;
+    let ground = railquake::sim::cli::resolve_ground(&m, "synthetic:medium", None).unwrap();
+    let sc = |pga_gal: f64, irregularity_seed: u64| Scenario {
+        speed_kmh: 300.0,
+        pga_gal,
+        ground: ground.clone(),
+        entry_time_s: Some(4.0),
+        irregularity_seed,
+        duration_s: Some(1.0),
+        record_window_s: None,
+        record_history: false,
+    };
+    let cases = [
+        sc(80.0, 7),
+        sc(40.0, 7),
+        sc(80.0, 8),
+        sc(0.0, 7),
+        sc(80.0, 7),
+    ];
+    let reused = Simulator::new(&m).unwrap();
+    for (i, c) in cases.iter().enumerate() {
+        let fresh = Simulator::new(&m).unwrap().run(c).unwrap();
+        let again = reused.run(c).unwrap();
+        assert_eq!(
+            again.digest_words(),
+            fresh.digest_words(),
+            "case {i}: {} Gal, seed {}",
+            c.pga_gal,
+            c.irregularity_seed
+        );
+    }
+    // The cases differ where they should: PGA and seed both change the indices.
+    let first = reused.run(&cases[0]).unwrap().digest_words();
+    assert_ne!(first, reused.run(&cases[1]).unwrap().digest_words());
+    assert_ne!(first, reused.run(&cases[2]).unwrap().digest_words());
+}
+
 fn with_vehicle_value(key: &str, value: &str) -> Result<Model, SimError> {
     let dir = Path::new("config/model");
     let read = |f: &str| std::fs::read_to_string(dir.join(f)).unwrap();
