@@ -403,7 +403,7 @@ fn add_spring(k: &mut DMatrix<f64>, row: &[(usize, f64)], kk: f64) {
 
 /// Dot products of one row with N vectors, in four lanes each so the compiler can vectorise them
 /// (the lane order is fixed, so results are reproducible).
-#[inline]
+#[inline(always)]
 fn dots<const N: usize>(row: &[f64], v: &[&[f64]; N]) -> [f64; N] {
     let n = row.len();
     let split = n - n % 4;
@@ -430,7 +430,7 @@ fn dots<const N: usize>(row: &[f64], v: &[&[f64]; N]) -> [f64; N] {
 }
 
 /// Hermite shape functions of an element of length `l` at ξ ∈ [0, 1] for `[v1, v1', v2, v2']`.
-#[inline]
+#[inline(always)]
 pub fn hermite(xi: f64, l: f64) -> [f64; 4] {
     let x2 = xi * xi;
     let x3 = x2 * xi;
@@ -820,7 +820,7 @@ impl BridgeModel {
     }
 
     /// Locates the deck point at `x_m` from the bridge start; `None` off the bridge.
-    #[inline]
+    #[inline(always)]
     pub fn locate(&self, x_m: f64) -> Option<DeckPoint> {
         if !(x_m >= 0.0 && x_m < self.length_m()) || self.omega.is_empty() {
             return None;
@@ -851,6 +851,38 @@ impl BridgeModel {
     /// Physical fields from modal coordinates, `fields[i][row] = Σ φ[row][n]·modal[i][n]`, for the
     /// field rows in `rows` only (the spans under the train); other rows are left as they are.
     pub fn modal_to_fields<const N: usize>(
+        &self,
+        modal: [&[f64]; N],
+        fields: [&mut [f64]; N],
+        rows: std::ops::Range<usize>,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2, checked just above.
+            unsafe { self.modal_to_fields_avx2(modal, fields, rows) };
+            return;
+        }
+        self.modal_to_fields_body(modal, fields, rows);
+    }
+
+    /// [`BridgeModel::modal_to_fields`] compiled with AVX2: four lanes in one register, the same
+    /// operations in the same order (no fused multiply–add), so the same bits.
+    ///
+    /// # Safety
+    /// The CPU must support AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn modal_to_fields_avx2<const N: usize>(
+        &self,
+        modal: [&[f64]; N],
+        fields: [&mut [f64]; N],
+        rows: std::ops::Range<usize>,
+    ) {
+        self.modal_to_fields_body(modal, fields, rows);
+    }
+
+    #[inline(always)]
+    fn modal_to_fields_body<const N: usize>(
         &self,
         modal: [&[f64]; N],
         fields: [&mut [f64]; N],
@@ -909,7 +941,7 @@ impl BridgeModel {
     }
 
     /// Interpolates a field at a deck point.
-    #[inline]
+    #[inline(always)]
     pub fn eval(&self, field: &[f64], p: &DeckPoint) -> DeckMotion {
         let a = p.row;
         let b = a + FIELD_ROWS_PER_NODE;
@@ -926,7 +958,7 @@ impl BridgeModel {
 
     /// The deck points under a wheel at `x_m`: the point itself, or with rail smoothing the Simpson
     /// weights 1/6, 4/6, 1/6 at x − a, x, x + a (points off the bridge are the rigid ground).
-    #[inline]
+    #[inline(always)]
     pub fn rail_points(&self, x_m: f64) -> RailPoints {
         let a = self.rail_smoothing_m;
         if a > 0.0 {
@@ -949,7 +981,7 @@ impl BridgeModel {
     }
 
     /// The weighted deck motion under a wheel.
-    #[inline]
+    #[inline(always)]
     pub fn eval_rail(&self, field: &[f64], r: &RailPoints) -> DeckMotion {
         let mut m = DeckMotion::default();
         for (p, w) in r.points.iter().zip(r.weights) {
@@ -964,7 +996,7 @@ impl BridgeModel {
     }
 
     /// Adds a wheel's load through the rail, with the weights of [`BridgeModel::eval_rail`].
-    #[inline]
+    #[inline(always)]
     pub fn add_rail_load(&self, loads: &mut [f64], r: &RailPoints, fz: f64, fy: f64, mx: f64) {
         for (p, w) in r.points.iter().zip(r.weights) {
             if let Some(p) = p {
@@ -975,7 +1007,7 @@ impl BridgeModel {
 
     /// Adds a load at a deck point (vertical force `fz`, lateral force `fy` at the shear centre and a
     /// torque `mx`) to field loads, consistently with [`BridgeModel::eval`].
-    #[inline]
+    #[inline(always)]
     pub fn add_load(&self, loads: &mut [f64], p: &DeckPoint, fz: f64, fy: f64, mx: f64) {
         let a = p.row;
         let b = a + FIELD_ROWS_PER_NODE;
@@ -990,5 +1022,37 @@ impl BridgeModel {
         loads[b + 3] += h[3] * fy;
         loads[a + 4] += p.linear[0] * mx;
         loads[b + 4] += p.linear[1] * mx;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The AVX2 build of the field transform gives the bits of the baseline one (the dispatch must
+    /// not change a simulation's result with the machine it runs on).
+    #[test]
+    fn modal_to_fields_has_the_same_bits_with_and_without_avx2() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/model");
+        let model = crate::sim::Model::load(&dir).expect("the shipped model loads");
+        let b = BridgeModel::build(&model.bridge).expect("the shipped bridge builds");
+        let (nm, rows) = (b.mode_count(), b.field_rows());
+        assert!(
+            nm > 8 && nm % 4 != 0,
+            "{nm} modes: the lanes and the tail are both exercised"
+        );
+        // Modal coordinates of mixed sizes and signs (a fixed, reproducible sequence).
+        let q: Vec<f64> = (0..nm)
+            .map(|n| (n as f64 * 0.7).sin() * 10f64.powi(n as i32 % 7 - 6))
+            .collect();
+        let qd: Vec<f64> = q.iter().map(|x| -3.1 * x + 1e-9).collect();
+        let (mut d0, mut v0) = (vec![0.0; rows], vec![0.0; rows]);
+        let (mut d1, mut v1) = (vec![0.0; rows], vec![0.0; rows]);
+        b.modal_to_fields_body([&q, &qd], [&mut d0, &mut v0], 0..rows);
+        b.modal_to_fields([&q, &qd], [&mut d1, &mut v1], 0..rows);
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&d0), bits(&d1));
+        assert_eq!(bits(&v0), bits(&v1));
+        assert!(d0.iter().any(|x| *x != 0.0));
     }
 }

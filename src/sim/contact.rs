@@ -64,7 +64,7 @@ pub fn hertz_force(delta_m: f64, g: f64) -> f64 {
 
 /// [`hertz_force`] and its cube root N^{1/3} = (δ/G)^{1/2}, the square root the force is made of
 /// (the creep coefficients scale with N^{2/3}).
-#[inline]
+#[inline(always)]
 pub fn hertz_force_and_cbrt(delta_m: f64, g: f64) -> (f64, f64) {
     if delta_m > 0.0 {
         let r = delta_m / g;
@@ -87,7 +87,7 @@ pub fn hertz_stiffness(load_n: f64, g: f64) -> f64 {
 
 /// Flange force on the wheelset from the rail of `side` (+1 left, −1 right), for the lateral
 /// position `dy_m` of the wheelset relative to that rail: a spring after the clearance, pushing back.
-#[inline]
+#[inline(always)]
 pub fn flange_force(side: f64, dy_m: f64, clearance_m: f64, stiffness: f64) -> f64 {
     let pen = side * dy_m - clearance_m;
     if pen > 0.0 {
@@ -99,7 +99,7 @@ pub fn flange_force(side: f64, dy_m: f64, clearance_m: f64, stiffness: f64) -> f
 
 /// Shen–Hedrick–Elkins saturation factor ε for a linear resultant `f_r` under limit `mu_n` = μN:
 /// the saturated resultant is ε·f_r.
-#[inline]
+#[inline(always)]
 pub fn she_factor(f_r: f64, mu_n: f64) -> f64 {
     if f_r <= 0.0 || mu_n <= 0.0 {
         return if mu_n <= 0.0 { 0.0 } else { 1.0 };
@@ -144,7 +144,7 @@ impl CreepUpdate {
     /// `rate = [V·ξ_x, V·ξ_y]` and returns the creep forces `[F_x, F_y]` on the wheel under normal load
     /// `n`, for Kalker coefficients `f11`, `f22` (N) and the spin term `spin_fy` = −f23·φ (N, not
     /// relaxed).
-    #[inline]
+    #[inline(always)]
     pub fn step(
         &self,
         u: &mut [f64; 2],

@@ -406,10 +406,32 @@ impl Simulator {
         front + i as f64 * v.car_length_m - self.layout.body_x_m[FIRST_WHEELSET + ws]
     }
 
-    /// Runs one scenario.
+    /// Runs one scenario (in the copy compiled for AVX2 where the CPU has it: the same bits).
+    pub fn run(&self, sc: &Scenario) -> Result<RunResult, SimError> {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2, checked just above.
+            return unsafe { self.run_avx2(sc) };
+        }
+        self.run_body(sc)
+    }
+
+    /// [`Simulator::run`] compiled with AVX2 (wider vectors, no fused multiply–add: the same
+    /// operations in the same order, so the same bits as the baseline build).
+    ///
+    /// # Safety
+    /// The CPU must support AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn run_avx2(&self, sc: &Scenario) -> Result<RunResult, SimError> {
+        self.run_body(sc)
+    }
+
+    /// The step loop, inlined into each compiled copy of [`Simulator::run`].
     // Indexed loops mirror the vehicle/wheelset/slot numbering of the physics.
     #[allow(clippy::needless_range_loop)]
-    pub fn run(&self, sc: &Scenario) -> Result<RunResult, SimError> {
+    #[inline(always)]
+    fn run_body(&self, sc: &Scenario) -> Result<RunResult, SimError> {
         let m = &self.model;
         let scen = "scenario";
         if !(sc.speed_kmh.is_finite() && (0.0..=600.0).contains(&sc.speed_kmh)) {
@@ -1081,5 +1103,37 @@ impl Simulator {
             wall_s,
             history: hist,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The run compiled for the machine (AVX2 where the CPU has it) gives the bits of the baseline
+    /// build, on a moving train over the flexible bridge under a quake: the dispatch must not make a
+    /// result depend on the machine. (On a CPU without AVX2 both are the baseline build.)
+    #[test]
+    fn the_dispatched_run_has_the_bits_of_the_baseline_build() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/model");
+        let mut model = Model::load(&dir).expect("the shipped model loads");
+        model.solver.train.vehicles = 2;
+        let sim = Simulator::new(&model).expect("the shipped model builds");
+        let ground = crate::sim::cli::resolve_ground(&model, "synthetic:hard", None)
+            .expect("a synthetic motion");
+        let sc = Scenario {
+            speed_kmh: 250.0,
+            pga_gal: 150.0,
+            ground,
+            entry_time_s: Some(3.0),
+            irregularity_seed: 3,
+            duration_s: Some(1.5),
+            record_window_s: None,
+            record_history: false,
+        };
+        let baseline = sim.run_body(&sc).expect("the baseline run");
+        let dispatched = sim.run(&sc).expect("the dispatched run");
+        assert_eq!(baseline.digest_words(), dispatched.digest_words());
+        assert!(baseline.max_qp > 0.0 && baseline.steps > 1000);
     }
 }

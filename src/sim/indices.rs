@@ -27,7 +27,7 @@ impl MovingMean {
     }
 
     /// Pushes a sample and returns the mean of the last `n` (or of all, while fewer).
-    #[inline]
+    #[inline(always)]
     pub fn push(&mut self, x: f64) -> f64 {
         self.sum += x - self.buf[self.pos];
         self.buf[self.pos] = x;
@@ -86,7 +86,7 @@ impl Butterworth4 {
     }
 
     /// Filters one sample.
-    #[inline]
+    #[inline(always)]
     pub fn push(&mut self, x: f64) -> f64 {
         let mut v = x;
         for i in 0..2 {
@@ -194,7 +194,7 @@ impl<E: Copy> Peak<E> {
     }
 
     /// Keeps `v` if it is larger; `at` is only built then.
-    #[inline]
+    #[inline(always)]
     pub fn offer(&mut self, v: f64, at: impl FnOnce() -> E) {
         if v > self.value {
             self.value = v;

@@ -137,7 +137,7 @@ pub struct Zhai {
 impl Zhai {
     /// Advances `x` and `v` in place from the accelerations `a` (this step) and `a_prev` (last
     /// step). With `first` the A₋ terms are dropped (ψ = φ = 0).
-    #[inline]
+    #[inline(always)]
     pub fn predict(&self, x: &mut [f64], v: &mut [f64], a: &[f64], a_prev: &[f64], first: bool) {
         let dt = self.dt;
         let (psi, phi) = if first {

@@ -222,7 +222,7 @@ impl Profile {
 
     /// The four irregularities at track position `s_m` (Catmull–Rom interpolation; constant outside
     /// the sampled range).
-    #[inline]
+    #[inline(always)]
     pub fn at(&self, s_m: f64) -> [f64; 4] {
         let u = (s_m - self.s0_m) / self.step_m;
         // Interior points i with i-1 and i+2 in range: 1 ..= len-3.

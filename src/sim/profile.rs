@@ -624,7 +624,7 @@ impl ContactTable {
     }
 
     /// Interpolated left-wheel contact at displacement `u_m` (clamped to the table).
-    #[inline]
+    #[inline(always)]
     pub fn left_at(&self, u_m: f64) -> Contact {
         let t = ((u_m - self.u0_m) / self.du_m).clamp(0.0, (self.left.len() - 1) as f64);
         let i = (t as usize).min(self.left.len() - 2);

@@ -361,7 +361,7 @@ impl Bilinear {
     /// The inverse: the damper velocity that carries force `f_n`, m/s. A zero damping means no
     /// damper (the element carries no force), so the velocity is then 0 and the spring relaxes
     /// through the caller's state reset instead.
-    #[inline]
+    #[inline(always)]
     pub fn velocity_m_s(&self, f_n: f64) -> f64 {
         let a = f_n.abs();
         let f_knee = self.low_n_s_per_m * self.knee_m_per_s;
@@ -661,7 +661,7 @@ impl VehicleLayout {
     }
 
     /// Adds the suspension forces of one vehicle (state slices `x`, `v` of [`VEHICLE_SLOTS`]) to `f`.
-    #[inline]
+    #[inline(always)]
     pub fn suspension_forces(&self, x: &[f64], v: &[f64], f: &mut [f64]) {
         for l in &self.links {
             let sa = l.a * SLOTS;
@@ -684,7 +684,7 @@ impl VehicleLayout {
     /// their states `mx`, one per [`VehicleLayout::maxwell`] element, by `dt_s`), the lateral bump
     /// stops, the anti-roll bars, and the wheelsets' gyroscopic roll–yaw coupling at spin rate
     /// `spin_rad_s` = V/r₀ (I_x·φ̈ = M_x + I_y·Ω·ψ̇, I_z·ψ̈ = M_z − I_y·Ω·φ̇).
-    #[inline]
+    #[inline(always)]
     pub fn nonlinear_forces(
         &self,
         x: &[f64],
