@@ -881,6 +881,7 @@ impl BridgeModel {
         self.modal_to_fields_body(modal, fields, rows);
     }
 
+    /// The field transform itself, inlined into each compiled copy.
     #[inline(always)]
     fn modal_to_fields_body<const N: usize>(
         &self,
@@ -899,7 +900,7 @@ impl BridgeModel {
     }
 
     /// One field row from modal coordinates.
-    #[inline]
+    #[inline(always)]
     pub fn modal_row(&self, q: &[f64], row: usize) -> f64 {
         let nm = self.omega.len();
         self.phi_deck[row * nm..(row + 1) * nm]
@@ -927,6 +928,8 @@ impl BridgeModel {
     }
 
     /// Modal loads from field loads: `f_modal[n] = Σ φ[row][n]·loads[row]` (zero rows skipped).
+    /// Inlined so that the step loop's AVX2 copy includes it.
+    #[inline(always)]
     pub fn field_to_modal(&self, loads: &[f64], f_modal: &mut [f64]) {
         let nm = self.omega.len();
         f_modal.iter_mut().for_each(|f| *f = 0.0);
