@@ -1112,7 +1112,8 @@ mod tests {
 
     /// The run compiled for the machine (AVX2 where the CPU has it) gives the bits of the baseline
     /// build, on a moving train over the flexible bridge under a quake: the dispatch must not make a
-    /// result depend on the machine. (On a CPU without AVX2 both are the baseline build.)
+    /// result depend on the machine. (On a CPU without AVX2 both are the baseline build. The field
+    /// transform dispatches on its own inside both; its two copies are compared in bridge.rs.)
     #[test]
     fn the_dispatched_run_has_the_bits_of_the_baseline_build() {
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/model");
