@@ -26,7 +26,8 @@ use super::integrator::Zhai;
 use super::irregularity::{HALF_GAUGE_B_M, Profile};
 use super::profile::ContactTable;
 use super::vehicle::{
-    FIRST_WHEELSET, PITCH, ROLL, SLOTS, VEHICLE_SLOTS, VehicleLayout, Y, YAW, Z, apply_force,
+    FIRST_WHEELSET, PITCH, ROLL, SLOTS, VEHICLE_SLOTS, VehicleLayout, Y, YAW, Z, apply_force, body,
+    body_mut,
 };
 use super::{GAL_IN_M_PER_S2, GRAVITY_M_PER_S2, SimError};
 
@@ -845,7 +846,8 @@ impl Simulator {
                     &mut force,
                 );
                 for ws in 0..4 {
-                    let s = (FIRST_WHEELSET + ws) * SLOTS;
+                    let wb = FIRST_WHEELSET + ws;
+                    let (xs, vs) = (body(x, wb), body(v, wb));
                     let xw = xf - offsets[i][ws];
                     let irr = profile.at(xw).map(|r| r * ramp);
                     let rp = self.bridge.rail_points(xw);
@@ -860,7 +862,7 @@ impl Simulator {
                     };
                     let y_track = dm.v - dm.theta_x * h_rail + irr[1];
                     if counting {
-                        max_rel_lat = max_rel_lat.max((x[s + Y] - y_track).abs());
+                        max_rel_lat = max_rel_lat.max((xs[Y] - y_track).abs());
                     }
                     let ydot_rail = dv.v - dv.theta_x * h_rail;
                     let mut ws_load = [0.0f64; 3];
@@ -869,10 +871,10 @@ impl Simulator {
                         let e_r = e_track + side * a0;
                         let z_rail =
                             dm.w + dm.theta_x * e_r + irr[0] + side * HALF_GAUGE_B_M * irr[2];
-                        let z_wheel = x[s + Z] + x[s + ROLL] * side * a0;
+                        let z_wheel = xs[Z] + xs[ROLL] * side * a0;
                         // Contact geometry of this wheel at the wheelset's displacement relative to
                         // the track (the right wheel at u is the left wheel at −u).
-                        let u_rel = x[s + Y] - y_track;
+                        let u_rel = xs[Y] - y_track;
                         let cg = table.left_at(side * u_rel);
                         let delta = z_rail + cg.lift_m - z_wheel;
                         let wheel = i * 8 + ws * 2 + si;
@@ -895,18 +897,18 @@ impl Simulator {
                         // stiffness on the tread and the flange force at the flange.
                         let (n, n13) = hertz_force_and_cbrt(delta * cg.cos_g, cg.hertz_g);
                         let n23 = n13 * n13;
-                        let dy = x[s + Y] - (y_track + side * 0.5 * irr[3]);
+                        let dy = xs[Y] - (y_track + side * 0.5 * irr[3]);
                         let f_fl = flange_force(
                             side,
                             dy,
                             u_backstop,
                             con.flange_backstop_stiffness_n_per_m,
                         );
-                        let rate_y = (v[s + Y] - ydot_rail) - speed * x[s + YAW];
-                        let rate_x = -(speed * (cg.r_m - r_roll) / r_roll + side * a0 * v[s + YAW]);
+                        let rate_y = (vs[Y] - ydot_rail) - speed * xs[YAW];
+                        let rate_x = -(speed * (cg.r_m - r_roll) / r_roll + side * a0 * vs[YAW]);
                         // Spin creepage φ = ψ̇/V − side·sin γ/r₀ (only while rolling).
                         let spin = if spin_on {
-                            v[s + YAW] * inv_speed - side * cg.sin_g / r0
+                            vs[YAW] * inv_speed - side * cg.sin_g / r0
                         } else {
                             0.0
                         };
@@ -920,7 +922,11 @@ impl Simulator {
                         );
                         let fy = fc[1] + f_fl - side * n * cg.sin_g;
                         let fz = n * cg.cos_g;
-                        apply_force(&mut force, s, &[0.0, side * a0, -r0], &[fc[0], fy, fz]);
+                        apply_force(
+                            body_mut(&mut force, wb),
+                            &[0.0, side * a0, -r0],
+                            &[fc[0], fy, fz],
+                        );
                         // The wheelset's load on the deck, summed over both wheels.
                         ws_load[0] -= fz;
                         ws_load[1] -= fy;

@@ -24,7 +24,7 @@ use nalgebra::{Complex, DMatrix, DVector, linalg::Schur};
 use super::profile::ContactTable;
 use super::vehicle::{
     BODIES, FIRST_WHEELSET, PITCH, ROLL, SLOTS, VEHICLE_SLOTS, VehicleParams, Y, YAW, Z,
-    apply_force, point_motion,
+    apply_force, body, body_mut, point_motion,
 };
 use super::{Model, SimError};
 
@@ -270,13 +270,13 @@ fn link_row(a: usize, ra: [f64; 3], b: usize, rb: [f64; 3], dir: usize) -> [f64;
     let mut x = [0.0; VEHICLE_SLOTS];
     for j in 0..VEHICLE_SLOTS {
         x[j] = 1.0;
-        let body = j / SLOTS;
+        let of = j / SLOTS;
         let mut d = 0.0;
-        if body == b {
-            d += point_motion(&x, b * SLOTS, &rb)[dir];
+        if of == b {
+            d += point_motion(body(&x, b), &rb)[dir];
         }
-        if body == a {
-            d -= point_motion(&x, a * SLOTS, &ra)[dir];
+        if of == a {
+            d -= point_motion(body(&x, a), &ra)[dir];
         }
         row[j] = d;
         x[j] = 0.0;
@@ -320,9 +320,9 @@ fn add_wheelset_creep(
         // Forces at the contact point (0, s·a0, −r0) and the spin moment about z.
         let rc = [0.0, side * a0, -r0];
         let mut gx = [0.0; VEHICLE_SLOTS];
-        apply_force(&mut gx, s, &rc, &[1.0, 0.0, 0.0]);
+        apply_force(body_mut(&mut gx, s / SLOTS), &rc, &[1.0, 0.0, 0.0]);
         let mut gy = [0.0; VEHICLE_SLOTS];
-        apply_force(&mut gy, s, &rc, &[0.0, 1.0, 0.0]);
+        apply_force(body_mut(&mut gy, s / SLOTS), &rc, &[0.0, 1.0, 0.0]);
         for j in 0..VEHICLE_SLOTS {
             let cj = col[j];
             if cj == usize::MAX {

@@ -466,10 +466,23 @@ pub struct VehicleLayout {
     pub floor_below_body_cg_m: f64,
 }
 
-/// Displacement of the point `r` of a body whose slots start at `s`: d = u + θ × r.
+/// The slots of body `b` (0 car body, 1–2 bogies, 3–6 wheelsets) of a vehicle's state. One bounds
+/// check per body: the step loop reads and writes a body's five slots through the array.
 #[inline(always)]
-pub fn point_motion(x: &[f64], s: usize, r: &[f64; 3]) -> [f64; 3] {
-    let (y, z, roll, pitch, yaw) = (x[s + Y], x[s + Z], x[s + ROLL], x[s + PITCH], x[s + YAW]);
+pub fn body(x: &[f64], b: usize) -> &[f64; SLOTS] {
+    &x.as_chunks::<SLOTS>().0[b]
+}
+
+/// The slots of body `b` of a vehicle's state (or force vector), mutable.
+#[inline(always)]
+pub fn body_mut(x: &mut [f64], b: usize) -> &mut [f64; SLOTS] {
+    &mut x.as_chunks_mut::<SLOTS>().0[b]
+}
+
+/// Displacement of the point `r` of a body with slots `x` ([`body`]): d = u + θ × r.
+#[inline(always)]
+pub fn point_motion(x: &[f64; SLOTS], r: &[f64; 3]) -> [f64; 3] {
+    let (y, z, roll, pitch, yaw) = (x[Y], x[Z], x[ROLL], x[PITCH], x[YAW]);
     [
         pitch * r[2] - yaw * r[1],
         y + yaw * r[0] - roll * r[2],
@@ -477,14 +490,15 @@ pub fn point_motion(x: &[f64], s: usize, r: &[f64; 3]) -> [f64; 3] {
     ]
 }
 
-/// Adds the generalised forces of a force `f` acting at point `r` of the body at slot `s`.
+/// Adds the generalised forces of a force `f` acting at point `r` of a body to its slots `out`
+/// ([`body_mut`]).
 #[inline(always)]
-pub fn apply_force(out: &mut [f64], s: usize, r: &[f64; 3], f: &[f64; 3]) {
-    out[s + Y] += f[1];
-    out[s + Z] += f[2];
-    out[s + ROLL] += r[1] * f[2] - r[2] * f[1];
-    out[s + PITCH] += r[2] * f[0] - r[0] * f[2];
-    out[s + YAW] += r[0] * f[1] - r[1] * f[0];
+pub fn apply_force(out: &mut [f64; SLOTS], r: &[f64; 3], f: &[f64; 3]) {
+    out[Y] += f[1];
+    out[Z] += f[2];
+    out[ROLL] += r[1] * f[2] - r[2] * f[1];
+    out[PITCH] += r[2] * f[0] - r[0] * f[2];
+    out[YAW] += r[0] * f[1] - r[1] * f[0];
 }
 
 impl VehicleLayout {
@@ -664,19 +678,17 @@ impl VehicleLayout {
     #[inline(always)]
     pub fn suspension_forces(&self, x: &[f64], v: &[f64], f: &mut [f64]) {
         for l in &self.links {
-            let sa = l.a * SLOTS;
-            let sb = l.b * SLOTS;
-            let da = point_motion(x, sa, &l.ra);
-            let db = point_motion(x, sb, &l.rb);
-            let va = point_motion(v, sa, &l.ra);
-            let vb = point_motion(v, sb, &l.rb);
+            let da = point_motion(body(x, l.a), &l.ra);
+            let db = point_motion(body(x, l.b), &l.rb);
+            let va = point_motion(body(v, l.a), &l.ra);
+            let vb = point_motion(body(v, l.b), &l.rb);
             let fb = [
                 l.k[0] * (da[0] - db[0]) + l.c[0] * (va[0] - vb[0]),
                 l.k[1] * (da[1] - db[1]) + l.c[1] * (va[1] - vb[1]),
                 l.k[2] * (da[2] - db[2]) + l.c[2] * (va[2] - vb[2]),
             ];
-            apply_force(f, sb, &l.rb, &fb);
-            apply_force(f, sa, &l.ra, &[-fb[0], -fb[1], -fb[2]]);
+            apply_force(body_mut(f, l.b), &l.rb, &fb);
+            apply_force(body_mut(f, l.a), &l.ra, &[-fb[0], -fb[1], -fb[2]]);
         }
     }
 
@@ -695,27 +707,26 @@ impl VehicleLayout {
         f: &mut [f64],
     ) {
         for (e, u) in self.maxwell.iter().zip(mx.iter_mut()) {
-            let sa = e.a * SLOTS;
-            let sb = e.b * SLOTS;
-            let d = point_motion(x, sa, &e.ra)[e.dir] - point_motion(x, sb, &e.rb)[e.dir];
+            let d =
+                point_motion(body(x, e.a), &e.ra)[e.dir] - point_motion(body(x, e.b), &e.rb)[e.dir];
             let force = e.series_stiffness_n_per_m * (d - *u);
             *u += dt_s * e.curve.velocity_m_s(force);
             let mut fb = [0.0; 3];
             fb[e.dir] = force;
-            apply_force(f, sb, &e.rb, &fb);
+            apply_force(body_mut(f, e.b), &e.rb, &fb);
             fb[e.dir] = -force;
-            apply_force(f, sa, &e.ra, &fb);
+            apply_force(body_mut(f, e.a), &e.ra, &fb);
         }
         let bs = &self.bump_stop;
         for bogie in 1..=2 {
             let sb = bogie * SLOTS;
             let ra = [self.body_x_m[bogie], 0.0, bs.body_point];
             let rb = [0.0, 0.0, bs.bogie_point];
-            let d = point_motion(x, 0, &ra)[1] - point_motion(x, sb, &rb)[1];
+            let d = point_motion(body(x, 0), &ra)[1] - point_motion(body(x, bogie), &rb)[1];
             let force = bs.force_n(d);
             if force != 0.0 {
-                apply_force(f, sb, &rb, &[0.0, force, 0.0]);
-                apply_force(f, 0, &ra, &[0.0, -force, 0.0]);
+                apply_force(body_mut(f, bogie), &rb, &[0.0, force, 0.0]);
+                apply_force(body_mut(f, 0), &ra, &[0.0, -force, 0.0]);
             }
             let m_roll = self.anti_roll_n_m_per_rad * (x[ROLL] - x[sb + ROLL]);
             f[sb + ROLL] += m_roll;
@@ -741,7 +752,7 @@ impl VehicleLayout {
                     let mut unit = [0.0; 3];
                     unit[dir] = 1.0;
                     let mut g = [0.0; VEHICLE_SLOTS];
-                    apply_force(&mut g, s, &r, &unit);
+                    apply_force(body_mut(&mut g, body), &r, &unit);
                     for i in 0..SLOTS {
                         kd[s + i] += l.k[dir] * g[s + i] * g[s + i];
                         cd[s + i] += l.c[dir] * g[s + i] * g[s + i];
@@ -770,7 +781,7 @@ impl VehicleLayout {
                 let mut unit = [0.0; 3];
                 unit[dir] = 1.0;
                 let mut g = [0.0; VEHICLE_SLOTS];
-                apply_force(&mut g, s, &r, &unit);
+                apply_force(body_mut(&mut g, body), &r, &unit);
                 for i in 0..SLOTS {
                     kd[s + i] += k * g[s + i] * g[s + i];
                 }
