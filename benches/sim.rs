@@ -26,6 +26,7 @@ fn one_run(c: &mut Criterion) {
         duration_s: Some(20.0),
         record_window_s: None,
         record_history: false,
+        record_body_trace: false,
     };
     let steps = sim.run(&sc).unwrap().steps;
     let mut group = c.benchmark_group("sim");

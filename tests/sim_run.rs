@@ -281,6 +281,7 @@ fn golden_digest_is_bit_identical() {
         duration_s: Some(1.0),
         record_window_s: None,
         record_history: false,
+        record_body_trace: false,
     };
     let a = sim.run(&sc).unwrap();
     let b = sim.run(&sc).unwrap();
@@ -314,6 +315,7 @@ fn a_reused_simulator_gives_every_run_the_bits_of_a_fresh_one() {
         duration_s: Some(1.0),
         record_window_s: None,
         record_history: false,
+        record_body_trace: false,
     };
     let cases = [
         sc(80.0, 7),
@@ -481,6 +483,7 @@ fn default_time_step_is_converged() {
         duration_s: Some(2.0),
         record_window_s: None,
         record_history: false,
+        record_body_trace: false,
     };
     let coarse = run(&m, &sc).unwrap();
     m.solver.integrator.dt_s = 5e-5;

@@ -203,6 +203,7 @@ fn stepped_sine(model: &Model, freq_hz: f64) -> (f64, f64) {
         duration_s: None,
         record_window_s: None,
         record_history: false,
+        record_body_trace: false,
     };
     let r = run(model, &sc).unwrap();
     let g_gal = 981.0;

@@ -2,7 +2,7 @@
 //! run that leaves the contact model reports. This file decides the cached result together with the
 //! sweep and the derivation, so build.rs hashes it into the cache key.
 
-use crate::sim::sweep::{self, Evaluator, Indices};
+use crate::sim::sweep::{self, Evaluator, Indices, Trace};
 use crate::sim::{GroundMotion, Model, Scenario, SimError};
 
 use super::simulate::{MotionSpec, SimulateError, SimulateSpec};
@@ -38,8 +38,15 @@ struct SimEvaluator {
     record_window_s: Vec<Option<(f64, f64)>>,
 }
 
-impl Evaluator for SimEvaluator {
-    fn evaluate(&self, speed_kmh: f64, record: usize, pga_gal: f64) -> Result<Indices, String> {
+impl SimEvaluator {
+    /// One run; with `trace`, quake runs keep their car-body trace.
+    fn run(
+        &self,
+        speed_kmh: f64,
+        record: usize,
+        pga_gal: f64,
+        trace: bool,
+    ) -> Result<(Indices, Option<Trace>), String> {
         let (ground, record_window_s) = if pga_gal > 0.0 {
             (
                 self.motions.get(record).cloned(),
@@ -53,6 +60,7 @@ impl Evaluator for SimEvaluator {
             pga_gal,
             ground,
             record_window_s,
+            record_body_trace: trace && pga_gal > 0.0,
             ..Scenario::quiet(speed_kmh)
         };
         let r = match self.sim.run(&sc) {
@@ -62,23 +70,46 @@ impl Evaluator for SimEvaluator {
             // quake: a quiet run that diverges is a model error and stops the sweep.
             Err(e @ SimError::Diverged { .. }) if pga_gal > 0.0 => {
                 tracing::warn!(speed_kmh, record, pga_gal, "{e}; counted as a failed run");
-                return Ok(Indices {
-                    qp: LIFT_QP,
-                    lateral_force_kn: DIVERGED_LATERAL_FORCE_KN,
-                    body_lat_acc_g: DIVERGED_BODY_ACC_G,
-                    unloading_ratio: 1.0,
-                });
+                return Ok((
+                    Indices {
+                        qp: LIFT_QP,
+                        lateral_force_kn: DIVERGED_LATERAL_FORCE_KN,
+                        body_lat_acc_g: DIVERGED_BODY_ACC_G,
+                        unloading_ratio: 1.0,
+                    },
+                    None,
+                ));
             }
             Err(e) => return Err(e.to_string()),
         };
-        Ok(Indices {
+        let indices = Indices {
             // A lifted wheel (normal force zero for `indices.wheel_lift_min_s`) fails the run: it
             // counts as Q/P = LIFT_QP, beyond any Q/P limit.
             qp: if r.wheel_lift { LIFT_QP } else { r.max_qp },
             lateral_force_kn: r.max_lateral_force_kn,
             body_lat_acc_g: r.max_body_lat_acc_g,
             unloading_ratio: r.max_unloading_ratio,
-        })
+        };
+        let trace = r.body_trace.map(|t| Trace {
+            signals: t.points,
+            samples_g: t.samples_g,
+        });
+        Ok((indices, trace))
+    }
+}
+
+impl Evaluator for SimEvaluator {
+    fn evaluate(&self, speed_kmh: f64, record: usize, pga_gal: f64) -> Result<Indices, String> {
+        self.run(speed_kmh, record, pga_gal, false).map(|(i, _)| i)
+    }
+
+    fn evaluate_traced(
+        &self,
+        speed_kmh: f64,
+        record: usize,
+        pga_gal: f64,
+    ) -> Result<(Indices, Option<Trace>), String> {
+        self.run(speed_kmh, record, pga_gal, true)
     }
 
     fn records(&self) -> usize {

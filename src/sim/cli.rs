@@ -269,6 +269,7 @@ pub fn run(args: &SimulateArgs, out: &mut dyn Write) -> Result<(), SimError> {
                 duration_s: r.duration_s,
                 record_window_s: None,
                 record_history: r.out.is_some(),
+                record_body_trace: false,
             };
             if r.seeds > 1 {
                 return run_seeds(&sim, &sc, r, &model, out);

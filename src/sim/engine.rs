@@ -62,6 +62,8 @@ pub struct Scenario {
     pub record_window_s: Option<(f64, f64)>,
     /// Keep time histories.
     pub record_history: bool,
+    /// Keep the car-body lateral acceleration trace ([`BodyTrace`]).
+    pub record_body_trace: bool,
 }
 
 impl Scenario {
@@ -76,6 +78,7 @@ impl Scenario {
             duration_s: None,
             record_window_s: None,
             record_history: false,
+            record_body_trace: false,
         }
     }
 }
@@ -99,6 +102,23 @@ pub struct History {
     pub max_body_lat_acc_g: Vec<f64>,
     /// Largest midspan deflection over the spans (downward positive), mm.
     pub max_midspan_deflection_mm: Vec<f64>,
+}
+
+/// Steps between two samples of a [`BodyTrace`]: 1 kHz at the default step, where the 10 Hz
+/// low-passed signal's peak is sampled within 1 − cos(π·10/1000) = 0.05 %.
+pub const BODY_TRACE_EVERY_STEPS: usize = 5;
+
+/// The signed, 10 Hz low-passed car-body floor lateral accelerations of a run (absolute, g), at
+/// every floor point (front and rear of each car, vehicle-major) and every
+/// [`BODY_TRACE_EVERY_STEPS`]-th step of the counted time: the signals whose largest magnitude is
+/// the car-body index. Runs of one scenario that differ only in the PGA have the same samples
+/// times, so the sweep can interpolate between two of them (src/sim/sweep.rs).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct BodyTrace {
+    /// Floor points per sample.
+    pub points: usize,
+    /// Sample-major: sample `j`, point `p` at `j · points + p`.
+    pub samples_g: Vec<f32>,
 }
 
 /// The indices of one run.
@@ -163,6 +183,9 @@ pub struct RunResult {
     pub wall_s: f64,
     /// Time histories, if requested.
     pub history: Option<History>,
+    /// The car-body trace, if requested.
+    #[serde(skip)]
+    pub body_trace: Option<BodyTrace>,
 }
 
 impl RunResult {
@@ -734,6 +757,10 @@ impl Simulator {
         let mut body_sq = vec![0.0f64; nv * 2];
         let mut body_n = 0usize;
         const SPERLING_EVERY: usize = 10;
+        let mut body_trace = sc.record_body_trace.then(|| BodyTrace {
+            points: nv * 2,
+            samples_g: Vec::with_capacity((n_steps / BODY_TRACE_EVERY_STEPS + 1) * nv * 2),
+        });
         let mut body_raw: Vec<Vec<f64>> = (0..nv * 2)
             .map(|_| Vec::with_capacity(n_steps / SPERLING_EVERY + 2))
             .collect();
@@ -1004,6 +1031,11 @@ impl Simulator {
                     if k % SPERLING_EVERY == 0 {
                         body_raw[i * 2 + pi].push(ay);
                     }
+                    if let Some(tr) = body_trace.as_mut()
+                        && k % BODY_TRACE_EVERY_STEPS == 0
+                    {
+                        tr.samples_g.push((ay_f / GRAVITY_M_PER_S2) as f32);
+                    }
                     peak_body.offer(fy, || BodyEvent {
                         vehicle: i + 1,
                         point: name,
@@ -1108,6 +1140,7 @@ impl Simulator {
             bridge_modes: nm,
             wall_s,
             history: hist,
+            body_trace,
         })
     }
 }
@@ -1137,6 +1170,7 @@ mod tests {
             duration_s: Some(1.5),
             record_window_s: None,
             record_history: false,
+            record_body_trace: false,
         };
         let baseline = sim.run_body(&sc).expect("the baseline run");
         let dispatched = sim.run(&sc).expect("the dispatched run");

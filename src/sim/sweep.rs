@@ -3,9 +3,13 @@
 //! PGA-0 run once per speed (it does not depend on the ground motion), the top of the PGA grid once
 //! (a criterion not reached there needs no other run), then bisection over the grid to the first
 //! grid point at which each criterion's limit is reached, and `bisection_steps` halvings inside that
-//! grid interval, ending with linear interpolation. [`Strategy::FullScan`] evaluates every grid point
-//! first and is kept as the reference the fast strategy is tested against: for indices that rise
-//! with PGA both give the same bits.
+//! grid interval, ending with linear interpolation. For the car-body criterion, where the evaluator
+//! records [`Trace`]s, the halvings are replaced by a prediction from the two end runs' traces
+//! confirmed by a run either side ([`Bracket::probe_predicted`]): the same bracket width in two
+//! runs instead of four. [`Strategy::FullScan`] evaluates every grid point first and refines by
+//! halvings only; it is kept as the reference the fast strategy is tested against: for indices that
+//! rise with PGA both find the same grid interval, and the refined crossings lie within the
+//! bisection width of each other (the same bits where no trace is recorded).
 //!
 //! [`strong_motion_window`] gives the part of a record that can act on the train (Arias 5–95 %),
 //! which the simulator's evaluator (src/eat/evaluate.rs) uses to bound its runs.
@@ -131,11 +135,34 @@ impl SweepSettings {
     }
 }
 
+/// The signals behind the car-body index of one run: signed samples whose largest magnitude is
+/// `body_lat_acc_g`, sample-major with `signals` values per sample time. Two runs of one (speed,
+/// ground motion) have the same sample times, so the response at a PGA between theirs is predicted
+/// by interpolating the two traces sample by sample ([`predict_body_crossing`]).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Trace {
+    /// Signals per sample time.
+    pub signals: usize,
+    /// The samples, g.
+    pub samples_g: Vec<f32>,
+}
+
 /// Runs one coupled simulation. Implementations must be deterministic, and at `pga_gal = 0` (no
 /// quake) the result must not depend on `record`: the sweep makes that run once per speed.
 pub trait Evaluator: Sync {
     /// The indices for a train at `speed_kmh` under ground motion `record` scaled to `pga_gal`.
     fn evaluate(&self, speed_kmh: f64, record: usize, pga_gal: f64) -> Result<Indices, String>;
+
+    /// Like [`Evaluator::evaluate`], with the run's car-body [`Trace`] where the evaluator records
+    /// one (the default records none, and the sweep then bisects).
+    fn evaluate_traced(
+        &self,
+        speed_kmh: f64,
+        record: usize,
+        pga_gal: f64,
+    ) -> Result<(Indices, Option<Trace>), String> {
+        self.evaluate(speed_kmh, record, pga_gal).map(|i| (i, None))
+    }
 
     /// Number of ground motions.
     fn records(&self) -> usize;
@@ -410,26 +437,45 @@ struct Points<'a> {
     record: usize,
     /// (PGA, on the grid, indices), in evaluation order.
     done: Vec<(f64, bool, Indices)>,
+    /// Whether runs keep their car-body traces ([`Strategy::Bisect`]).
+    traced: bool,
+    /// The traces of the runs that have one, by PGA.
+    traces: Vec<(f64, Trace)>,
     simulations: usize,
 }
 
 impl Points<'_> {
+    fn trace(&self, pga_gal: f64) -> Option<&Trace> {
+        self.traces
+            .iter()
+            .find(|(p, _)| *p == pga_gal)
+            .map(|(_, t)| t)
+    }
+
     fn at(&mut self, pga_gal: f64, grid: bool) -> Result<Indices, SweepError> {
         if let Some(&(_, _, i)) = self.done.iter().find(|(p, _, _)| *p == pga_gal) {
             return Ok(i);
         }
-        let i = self
-            .eval
-            .evaluate(self.speed_kmh, self.record, pga_gal)
-            .map_err(|message| SweepError::Run {
-                speed_kmh: self.speed_kmh,
-                record: self.record,
-                name: self.eval.record_name(self.record),
-                pga_gal,
-                message,
-            })?;
+        let run = if self.traced {
+            self.eval
+                .evaluate_traced(self.speed_kmh, self.record, pga_gal)
+        } else {
+            self.eval
+                .evaluate(self.speed_kmh, self.record, pga_gal)
+                .map(|i| (i, None))
+        };
+        let (i, trace) = run.map_err(|message| SweepError::Run {
+            speed_kmh: self.speed_kmh,
+            record: self.record,
+            name: self.eval.record_name(self.record),
+            pga_gal,
+            message,
+        })?;
         self.simulations += 1;
         self.done.push((pga_gal, grid, i));
+        if let Some(t) = trace {
+            self.traces.push((pga_gal, t));
+        }
         Ok(i)
     }
 }
@@ -450,6 +496,8 @@ fn one_job(
         speed_kmh,
         record,
         done: vec![(grid[0], true, quiet)],
+        traced: strategy == Strategy::Bisect,
+        traces: Vec::new(),
         simulations: 0,
     };
     // Utilisation of criterion `c` at grid point `g`, evaluating it if needed.
@@ -519,21 +567,28 @@ fn one_job(
             None => None,
             Some(0) => Some(grid[0]),
             Some(g) => {
-                let (mut lo, mut hi) = (grid[g - 1], grid[g]);
-                let mut u_lo = u_at(&mut pts, *crit, g - 1)?;
-                let mut u_hi = u_at(&mut pts, *crit, g)?;
-                for _ in 0..s.bisection_steps {
-                    let mid = 0.5 * (lo + hi);
-                    let u = crit.utilisation(&pts.at(mid, false)?, limits);
-                    if u >= 1.0 {
-                        hi = mid;
-                        u_hi = u;
-                    } else {
-                        lo = mid;
-                        u_lo = u;
-                    }
+                let mut b = Bracket {
+                    lo: grid[g - 1],
+                    u_lo: u_at(&mut pts, *crit, g - 1)?,
+                    hi: grid[g],
+                    u_hi: u_at(&mut pts, *crit, g)?,
+                };
+                // The bisection's resolution: the grid step halved `bisection_steps` times.
+                let width_gal = (b.hi - b.lo) / 2f64.powi(s.bisection_steps.min(60) as i32);
+                if *crit == Criterion::BodyAcc {
+                    b.probe_predicted(&mut pts, limits, width_gal)?;
                 }
-                Some(interpolate(lo, u_lo, hi, u_hi))
+                for _ in 0..s.bisection_steps {
+                    // Never true for a bracket the prediction did not narrow: it keeps the exact
+                    // halvings (and bits) of the full scan's refinement.
+                    if b.hi - b.lo <= width_gal * (1.0 + 1e-9) {
+                        break;
+                    }
+                    let mid = 0.5 * (b.lo + b.hi);
+                    let u = crit.utilisation(&pts.at(mid, false)?, limits);
+                    b.narrow(mid, u);
+                }
+                Some(interpolate(b.lo, b.u_lo, b.hi, b.u_hi))
             }
         };
     }
@@ -577,6 +632,99 @@ fn one_job(
         runs,
         pts.simulations,
     ))
+}
+
+/// Rounds of predicted probes per crossing: two pairs of runs, as many as the four halvings they
+/// replace; a crossing they do not pin down is bisected from the narrowed bracket.
+const PREDICTION_ROUNDS: usize = 2;
+
+/// A bracket of one criterion's crossing: utilisation `u_lo` < 1 at PGA `lo`, `u_hi` ≥ 1 at `hi`.
+struct Bracket {
+    lo: f64,
+    u_lo: f64,
+    hi: f64,
+    u_hi: f64,
+}
+
+impl Bracket {
+    /// Moves the end on `pga_gal`'s side to it.
+    fn narrow(&mut self, pga_gal: f64, u: f64) {
+        if u >= 1.0 {
+            self.hi = pga_gal;
+            self.u_hi = u;
+        } else {
+            self.lo = pga_gal;
+            self.u_lo = u;
+        }
+    }
+
+    /// The car-body criterion's crossing from the two end runs' traces: the response at a PGA in
+    /// the bracket is their sample-by-sample interpolation (the car body's response to a grid step
+    /// of ground motion is close to linear in the PGA), so the crossing is predicted, then
+    /// confirmed by runs `width_gal / 2` either side. Both confirming is a bracket as narrow as
+    /// bisection makes it, in two runs instead of four; otherwise the prediction is repeated in the
+    /// narrowed bracket, for up to [`PREDICTION_ROUNDS`]. Every bracket end is a run, so the answer
+    /// has bisection's guarantee whether or not a prediction was right.
+    fn probe_predicted(
+        &mut self,
+        pts: &mut Points<'_>,
+        limits: &Limits,
+        width_gal: f64,
+    ) -> Result<(), SweepError> {
+        let crit = Criterion::BodyAcc;
+        for _ in 0..PREDICTION_ROUNDS {
+            if self.hi - self.lo <= width_gal * (1.0 + 1e-9) {
+                break;
+            }
+            let (Some(t_lo), Some(t_hi)) = (pts.trace(self.lo), pts.trace(self.hi)) else {
+                break;
+            };
+            let Some(lambda) = predict_body_crossing(t_lo, t_hi, limits.body_lat_acc_g) else {
+                break;
+            };
+            let predicted = self.lo + lambda * (self.hi - self.lo);
+            let below = (predicted - 0.5 * width_gal).max(self.lo);
+            let above = (below + width_gal).min(self.hi);
+            if below > self.lo {
+                let u = crit.utilisation(&pts.at(below, false)?, limits);
+                self.narrow(below, u);
+                if u >= 1.0 {
+                    continue;
+                }
+            }
+            if above < self.hi {
+                let u = crit.utilisation(&pts.at(above, false)?, limits);
+                self.narrow(above, u);
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The fraction λ ∈ [0, 1] of the way from trace `lo` to trace `hi` at which the interpolated
+/// response `lo + λ·(hi − lo)` first reaches `limit_g` in magnitude at any sample; `None` if the
+/// traces do not fit together (different runs' layouts) or it is not reached in the bracket.
+pub fn predict_body_crossing(lo: &Trace, hi: &Trace, limit_g: f64) -> Option<f64> {
+    if lo.signals != hi.signals || lo.samples_g.len() != hi.samples_g.len() || lo.signals == 0 {
+        return None;
+    }
+    let mut best = f64::INFINITY;
+    for (&a, &b) in lo.samples_g.iter().zip(&hi.samples_g) {
+        let (a, d) = (f64::from(a), f64::from(b) - f64::from(a));
+        // |a + λd| ≥ L first at λ = (L − |a|)/(d·sign a) when moving away from zero on a's side,
+        // or at λ = (L + |a|)/|d| after crossing zero.
+        let lambda = if a.abs() >= limit_g {
+            0.0
+        } else if d == 0.0 {
+            f64::INFINITY
+        } else if (d > 0.0) == (a >= 0.0) {
+            (limit_g - a.abs()) / d.abs()
+        } else {
+            (limit_g + a.abs()) / d.abs()
+        };
+        best = best.min(lambda);
+    }
+    (best <= 1.0).then_some(best)
 }
 
 /// The PGA where utilisation reaches 1 on the line between two points (clamped to the bracket).
@@ -779,5 +927,149 @@ mod tests {
         assert!((t5 - 0.5).abs() <= 0.011, "{t5}");
         assert!((t95 - 9.5).abs() <= 0.011, "{t95}");
         assert_eq!(strong_motion_window(&[0.0; 10], 0.01), None);
+    }
+
+    /// The interpolated trace reaches the limit first where one sample does: moving away from zero
+    /// on its side, (L − |a|)/|d|, or after crossing zero, (L + |a|)/|d|; a sample already at the
+    /// limit gives 0; traces that do not fit together, or a limit not reached, give `None`.
+    #[test]
+    fn predicted_crossing_is_the_first_sample_to_reach_the_limit() {
+        let tr = |v: &[f32]| Trace {
+            signals: 2,
+            samples_g: v.to_vec(),
+        };
+        // λ per sample: 4, 0.5, 0.4, 0.5 (across zero), never.
+        let lo = tr(&[0.02, -0.05, 0.0, 0.05, 0.01, 0.01]);
+        let hi = tr(&[0.04, -0.15, 0.25, -0.25, 0.01, 0.01]);
+        let l = predict_body_crossing(&lo, &hi, 0.1).unwrap();
+        assert!((l - 0.4).abs() < 1e-6, "{l}");
+        let hi2 = tr(&[0.04, -0.15, 0.0, -0.25, 0.01, 0.01]);
+        let l = predict_body_crossing(&lo, &hi2, 0.1).unwrap();
+        assert!((l - 0.5).abs() < 1e-6, "{l}");
+        assert_eq!(predict_body_crossing(&lo, &hi, 0.005), Some(0.0));
+        assert_eq!(predict_body_crossing(&lo, &lo, 0.1), None);
+        let other = Trace {
+            signals: 3,
+            samples_g: hi.samples_g.clone(),
+        };
+        assert_eq!(predict_body_crossing(&lo, &other, 0.1), None);
+    }
+
+    /// A car-body response built as the simulator's is, from signed signals at sample times, each
+    /// `s + p·h + p²·q` at PGA p (Gal); the index is the largest magnitude. `quad = 0`: exactly
+    /// linear in the PGA, as the trace interpolation assumes.
+    struct Superposed {
+        quad: f64,
+        traced: bool,
+    }
+
+    impl Superposed {
+        const S: [f64; 6] = [0.01, -0.02, 0.03, 0.0, -0.01, 0.02];
+        const H: [f64; 6] = [0.0006, -0.0009, 0.0007, 0.0004, -0.0011, 0.0005];
+
+        fn signals(&self, v: f64, pga: f64) -> Vec<f64> {
+            // The response grows with speed: the crossing moves from one grid interval to another.
+            let k = 1.0 + v / 500.0;
+            (0..6)
+                .map(|j| Self::S[j] + pga * k * Self::H[j] + pga * pga * self.quad * Self::H[j])
+                .collect()
+        }
+
+        /// The crossing in closed form: the least PGA at which a signal reaches 0.1 g.
+        fn crossing(&self, v: f64) -> f64 {
+            let (mut lo, mut hi) = (0.0f64, 300.0f64);
+            for _ in 0..200 {
+                let mid = 0.5 * (lo + hi);
+                let peak = self
+                    .signals(v, mid)
+                    .iter()
+                    .fold(0.0f64, |m, x| m.max(x.abs()));
+                if peak >= 0.1 { hi = mid } else { lo = mid }
+            }
+            hi
+        }
+    }
+
+    impl Evaluator for Superposed {
+        fn evaluate(&self, v: f64, r: usize, pga: f64) -> Result<Indices, String> {
+            self.evaluate_traced(v, r, pga).map(|(i, _)| i)
+        }
+        fn evaluate_traced(
+            &self,
+            v: f64,
+            _r: usize,
+            pga: f64,
+        ) -> Result<(Indices, Option<Trace>), String> {
+            let x = self.signals(v, pga);
+            let body = x.iter().fold(0.0f64, |m, a| m.max(a.abs()));
+            let trace = Trace {
+                signals: 2,
+                samples_g: x.iter().map(|&a| a as f32).collect(),
+            };
+            Ok((
+                Indices {
+                    body_lat_acc_g: body,
+                    ..Indices::default()
+                },
+                self.traced.then_some(trace),
+            ))
+        }
+        fn records(&self) -> usize {
+            1
+        }
+        fn record_name(&self, _: usize) -> String {
+            "superposed".into()
+        }
+    }
+
+    /// Issue 11: with traces the car-body crossing is predicted in its grid interval and confirmed
+    /// by two runs, where bisection makes four; the answer keeps bisection's guarantee, within the
+    /// bisection width (grid step / 2^bisection_steps) of the closed form, for a response linear
+    /// in the PGA (each crossing pinned in exactly two runs) and for a convex one (whatever the
+    /// prediction's error, the bracket ends are runs).
+    #[test]
+    fn traces_pin_the_body_crossing_in_two_runs_with_bisections_guarantee() {
+        let s = SweepSettings::paper();
+        let width = s.pga_grid_gal[1] / 16.0;
+        for quad in [0.0, 4e-3] {
+            let traced = run(&Superposed { quad, traced: true }, &s, &|_, _| {}).unwrap();
+            let plain = run(
+                &Superposed {
+                    quad,
+                    traced: false,
+                },
+                &s,
+                &|_, _| {},
+            )
+            .unwrap();
+            let mut crossings = 0;
+            for (t, p) in traced.critical.iter().zip(&plain.critical) {
+                let want = Superposed { quad, traced: true }.crossing(t.speed_kmh);
+                let (Some(got), Some(bis)) = (t.per_criterion_gal[2], p.per_criterion_gal[2])
+                else {
+                    panic!("{} km/h: no crossing {t:?}", t.speed_kmh);
+                };
+                crossings += 1;
+                assert!(
+                    (got - want).abs() <= width,
+                    "quad {quad}, {} km/h: {got} vs closed form {want} (width {width})",
+                    t.speed_kmh
+                );
+                assert!((bis - want).abs() <= width, "{bis} vs {want}");
+            }
+            assert_eq!(crossings, s.speeds_kmh.len());
+            if quad == 0.0 {
+                // At most two runs instead of four halvings, per crossing (one where the predicted
+                // crossing lies within half a width of a grid point).
+                assert!(
+                    traced.simulations + 2 * crossings <= plain.simulations,
+                    "{} vs {}",
+                    traced.simulations,
+                    plain.simulations
+                );
+            } else {
+                assert!(traced.simulations < plain.simulations);
+            }
+        }
     }
 }
