@@ -23,7 +23,7 @@ pub use crate::sim::embedded_model;
 /// The committed sim-cache entry of the embedded default config, built into the binary. When the
 /// model or the default sweep changes, `committed_sim_cache_matches_the_default_config` fails and
 /// says how to regenerate it (then update this path).
-const EMBEDDED_DEFAULT_ENTRY: &str = include_str!("../../sim-cache/eat-3c5746375b87f889.json");
+const EMBEDDED_DEFAULT_ENTRY: &str = include_str!("../../sim-cache/eat-0cb00a570c841a1d.json");
 
 /// Hash of the non-test code of src/sim/sweep.rs, src/eat/evaluate.rs and src/eat/derive.rs, computed
 /// by build.rs: part of the cache key, so that a changed sweep or derivation never serves an old table.

@@ -4,9 +4,9 @@
 //! (a criterion not reached there needs no other run), then bisection over the grid to the first
 //! grid point at which each criterion's limit is reached, and `bisection_steps` halvings inside that
 //! grid interval, ending with linear interpolation. For the car-body criterion, where the evaluator
-//! records [`Trace`]s, the halvings are replaced by a prediction from the two end runs' traces
+//! records [`Trace`]s, the halvings are preceded by a prediction from the two end runs' traces
 //! confirmed by a run either side ([`Bracket::probe_predicted`]): the same bracket width in two
-//! runs instead of four. [`Strategy::FullScan`] evaluates every grid point first and refines by
+//! runs instead of four when the prediction is right. [`Strategy::FullScan`] evaluates every grid point first and refines by
 //! halvings only; it is kept as the reference the fast strategy is tested against: for indices that
 //! rise with PGA both find the same grid interval, and the refined crossings lie within the
 //! bisection width of each other (the same bits where no trace is recorded).
@@ -575,6 +575,9 @@ fn one_job(
                 };
                 // The bisection's resolution: the grid step halved `bisection_steps` times.
                 let width_gal = (b.hi - b.lo) / 2f64.powi(s.bisection_steps.min(60) as i32);
+                // Only the car body is predicted: Q/P and the lateral force cross where flange
+                // contact and wheel lift make the response far from linear over a grid step
+                // (predicting them from the wheels' Q and P saved no run on the default sweep).
                 if *crit == Criterion::BodyAcc {
                     b.probe_predicted(&mut pts, limits, width_gal)?;
                 }
@@ -588,6 +591,9 @@ fn one_job(
                     let u = crit.utilisation(&pts.at(mid, false)?, limits);
                     b.narrow(mid, u);
                 }
+                // Later criteria's brackets start from grid points: the refinement's own traces
+                // are not needed again (a job keeps at most the grid's).
+                pts.traces.retain(|(p, _)| grid.contains(p));
                 Some(interpolate(b.lo, b.u_lo, b.hi, b.u_hi))
             }
         };
