@@ -111,7 +111,7 @@ pub const BODY_TRACE_EVERY_STEPS: usize = 5;
 /// The signed, 10 Hz low-passed car-body floor lateral accelerations of a run (absolute, g), at
 /// every floor point (front and rear of each car, vehicle-major) and every
 /// [`BODY_TRACE_EVERY_STEPS`]-th step of the counted time: the signals whose largest magnitude is
-/// the car-body index. Runs of one scenario that differ only in the PGA have the same samples
+/// the car-body index. Runs of one scenario that differ only in the PGA have the same sample
 /// times, so the sweep can interpolate between two of them (src/sim/sweep.rs).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct BodyTrace {
