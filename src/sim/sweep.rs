@@ -981,7 +981,8 @@ mod tests {
                 .collect()
         }
 
-        /// The crossing in closed form: the least PGA at which a signal reaches 0.1 g.
+        /// The exact crossing, the least PGA at which a signal reaches 0.1 g, found to machine
+        /// precision by 200 halvings of the signals themselves (no grid, no trace).
         fn crossing(&self, v: f64) -> f64 {
             let (mut lo, mut hi) = (0.0f64, 300.0f64);
             for _ in 0..200 {
@@ -1030,7 +1031,7 @@ mod tests {
 
     /// Issue 11: with traces the car-body crossing is predicted in its grid interval and confirmed
     /// by two runs, where bisection makes four; the answer keeps bisection's guarantee, within the
-    /// bisection width (grid step / 2^bisection_steps) of the closed form, for a response linear
+    /// bisection width (grid step / 2^bisection_steps) of the exact crossing, for a response linear
     /// in the PGA (each crossing pinned in exactly two runs) and for a convex one (whatever the
     /// prediction's error, the bracket ends are runs).
     #[test]
@@ -1058,7 +1059,7 @@ mod tests {
                 crossings += 1;
                 assert!(
                     (got - want).abs() <= width,
-                    "quad {quad}, {} km/h: {got} vs closed form {want} (width {width})",
+                    "quad {quad}, {} km/h: {got} vs exact {want} (width {width})",
                     t.speed_kmh
                 );
                 assert!((bis - want).abs() <= width, "{bis} vs {want}");
