@@ -65,7 +65,7 @@ pub fn venv_python() -> PathBuf {
     let py = venv.join("bin").join("python");
     assert!(
         py.exists(),
-        "no Python virtualenv at {}: run tests/run-all (it creates it), or `python3 -m venv .venv && .venv/bin/pip install -r tests/python/requirements.txt`, or set RAILQUAKE_VENV",
+        "no Python virtualenv at {}: run tests/run-all (it creates it), or `python3 -m venv .venv && .venv/bin/pip install -r tests/python/requirements.txt -c tests/python/constraints.txt`, or set RAILQUAKE_VENV",
         venv.display()
     );
     py
